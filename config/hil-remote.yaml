@@ -53,6 +53,7 @@ compensator:
   period_s: 0.05        # T
   yaw_rate_threshold_deg_s: 2.0   # w0
   gain_schedule_speed_kmh: [15, 25, 30, 40]   # u1 fades in 15→25 km/h, out 30→40 km/h (docs/evaluation.md)
+  gain_schedule_accel_m_s2: [0.5, 1.5]        # u1 fades out as |dv/dt| grows 0.5→1.5 m/s² (docs/evaluation.md)
 
 limits:
   max_correction_deg: 60.0          # |u1|, steering-wheel degrees

@@ -134,6 +134,8 @@ class CompensatorConfig:
     yaw_rate_threshold_rad_s: float  # w0
     # speed gain schedule, m/s: (v_on, v_full) or (v_on, v_full, v_taper, v_off); None = full gain
     gain_schedule_m_s: tuple[float, ...] | None = None
+    # speed-change gain schedule, m/s²: (a_full, a_off), u1 fades out as |dv/dt| grows; None = off
+    gain_schedule_accel_m_s2: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -338,6 +340,8 @@ def load_config(path: str | Path, *, validate_model: bool = True) -> GatewayConf
         yaw_rate_threshold_rad_s=math.radians(comp.number("yaw_rate_threshold_deg_s", low=0.0, low_open=True)),
         gain_schedule_m_s=_speed_band(comp, "gain_schedule_speed_kmh") if comp.has("gain_schedule_speed_kmh")
         else None,
+        gain_schedule_accel_m_s2=_accel_band(comp, "gain_schedule_accel_m_s2")
+        if comp.has("gain_schedule_accel_m_s2") else None,
     )
     comp.finish()
 
@@ -378,6 +382,18 @@ def load_config(path: str | Path, *, validate_model: bool = True) -> GatewayConf
         roles=MappingProxyType(roles), model=model, vehicle=vehicle, compensator=compensator,
         limits=limits, bridge=bridge, telemetry=telemetry, database=database, warnings=tuple(warnings),
     )
+
+
+def _accel_band(sec: _Section, name: str) -> tuple[float, ...]:
+    """[a_full, a_off] in m/s² of |dv/dt|, increasing, >= 0."""
+    value = sec.raw(name)
+    if (not isinstance(value, list) or len(value) != 2
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
+        raise sec.error(name, f"expected [a_full, a_off] in m/s² of |dv/dt|, got {_kind(value)}")
+    points = [float(v) for v in value]
+    if not all(math.isfinite(v) for v in points) or points[0] < 0.0 or points[1] <= points[0]:
+        raise sec.error(name, f"needs 0 <= a_full < a_off, got {points}")
+    return tuple(points)
 
 
 def _speed_band(sec: _Section, name: str) -> tuple[float, ...]:

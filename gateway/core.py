@@ -28,6 +28,7 @@ from .errors import UserError
 from .features import FeatureBuffer
 from .model_meta import DERIVED_FEATURES, ROLE_FEATURES
 from .safety import RESIDUAL_RMS_LIMIT_RAD, SafetyGate, SafetyLimits
+from .schedule import AccelerationEstimate, GainSchedule
 
 PASSTHROUGH = "passthrough"
 REASONS = ("stale_reports", "override", "ecu_disengaged", "not_enabled", "disabled", "no_model",
@@ -72,15 +73,6 @@ class CycleResult:
     record: dict[str, Any]  # telemetry cycle record (without v/seq/session)
 
 
-def _ramp(x: float, low: float, high: float) -> float:
-    """0 at or below `low`, 1 at or above `high`, linear between (NaN → 0: no correction)."""
-    if not x > low:
-        return 0.0
-    if x >= high:
-        return 1.0
-    return (x - low) / (high - low)
-
-
 class GatewayCore:
     """The per-cycle step. Not thread-safe: the loop calls it under one lock."""
 
@@ -88,7 +80,8 @@ class GatewayCore:
                  limits: SafetyLimits, period_s: float, wheelbase_m: float, steer_ratio: float,
                  enabled: bool = True, timer: Callable[[], float] = time.perf_counter,
                  residual_limit_rad: float = RESIDUAL_RMS_LIMIT_RAD,
-                 gain_schedule_m_s: tuple[float, ...] | None = None):
+                 gain_schedule_m_s: tuple[float, ...] | None = None,
+                 gain_schedule_accel_m_s2: tuple[float, ...] | None = None):
         role_set = tuple(roles)
         for role in ("measured_angle", "speed"):
             if role not in role_set:
@@ -112,13 +105,8 @@ class GatewayCore:
         self.steer_ratio = float(steer_ratio)
         self._staleness_s = limits.staleness_s
         self.residual_limit_rad = float(residual_limit_rad)
-        if gain_schedule_m_s is not None:
-            points = tuple(float(v) for v in gain_schedule_m_s)
-            if len(points) not in (2, 4) or points[0] < 0.0 or \
-                    any(b <= a for a, b in zip(points, points[1:], strict=False)):
-                raise ValueError(f"gain_schedule_m_s must be 2 or 4 increasing speeds >= 0, got {gain_schedule_m_s}")
-            gain_schedule_m_s = points
-        self.gain_schedule_m_s = gain_schedule_m_s
+        self.schedule = GainSchedule(gain_schedule_m_s, gain_schedule_accel_m_s2)
+        self.accel = AccelerationEstimate()
         self._timer = timer
         self.enabled = bool(enabled)
         self.counters: dict[str, int] = {"cycles": 0, "compensated": 0, **{r: 0 for r in REASONS}}
@@ -144,23 +132,14 @@ class GatewayCore:
     def limiter_counters(self) -> dict[str, int]:
         return dict(self.gate.output.counters)
 
-    def gain_factor(self, speed: float) -> float:
-        """Share of the correction applied at this speed (the speed gain schedule), 0 … 1.
+    def gain_factor(self, speed: float, accel: float = 0.0) -> float:
+        """Share of the correction applied at this speed (m/s) and dv/dt (m/s²), 0 … 1.
 
-        The schedule is (v_on, v_full) or (v_on, v_full, v_taper, v_off) in m/s: u1 fades in linearly
-        from v_on to v_full and, with four points, out again from v_taper to v_off. Why: the path error a
-        delay τ causes grows with the distance v·τ driven blind, while at low speed and large steering
-        angles pure-pursuit-style planners are tuned around the delay (cutting corners less because of
-        it), and at high speed their look-ahead is long enough to absorb it; there the correction buys
-        little and can cost path accuracy (docs/evaluation.md). Linear ramps, so it is bumpless.
+        The gain schedule (gateway/schedule.py): u1 fades in and out with speed and out under hard
+        braking or acceleration, where a delay-naive planner is tuned around the delay
+        (docs/evaluation.md).
         """
-        schedule = self.gain_schedule_m_s
-        if schedule is None:
-            return 1.0
-        factor = _ramp(speed, schedule[0], schedule[1])
-        if len(schedule) == 4:
-            factor = min(factor, 1.0 - _ramp(speed, schedule[2], schedule[3]))
-        return factor
+        return self.schedule.factor(speed, accel)
 
     def set_predictor(self, predictor: Any | None) -> None:
         """Install a model (or None): new delay line and gate, compensator reset."""
@@ -179,6 +158,7 @@ class GatewayCore:
                                residual_limit_rad=self.residual_limit_rad)
         self._e_hat = math.nan
         self.compensator.reset()
+        self.accel.reset()
         needed = {self._i_angle, self._i_speed}
         for i in (self._i_override, self._i_ecu, self._i_desired):
             if i is not None:
@@ -233,7 +213,7 @@ class GatewayCore:
             counters["bad_command"] += 1
             self._reset_control()
             record = self._record(now, u2, math.nan, 0.0, u2, PASSTHROUGH, "bad_command", angle, speed,
-                                  math.nan, t0)
+                                  math.nan, 0.0, t0)
             return CycleResult(False, u2, u2, 0.0, math.nan, PASSTHROUGH, "bad_command", record)
 
         stale = False
@@ -243,6 +223,11 @@ class GatewayCore:
             if stamps[i] < oldest:
                 stale = True
                 break
+        if stale:
+            self.accel.reset()
+        else:
+            self.accel.update(stamps[self._i_speed], speed)
+        gain = self.schedule.factor(speed, self.accel.value) if self.schedule.active else 1.0
 
         if self._i_desired is not None:
             gamma_d = values[self._i_desired]
@@ -281,8 +266,7 @@ class GatewayCore:
         mode = PASSTHROUGH
         if reason == "":
             u1_wanted, mode = self.compensator.step(e_hat, gamma_d)
-            if self.gain_schedule_m_s is not None:
-                u1_wanted *= self.gain_factor(speed)
+            u1_wanted *= gain
             u, u1, gate_reason = self.gate.apply(u2, u1_wanted, speed)
             if gate_reason is not None:
                 reason = gate_reason
@@ -298,7 +282,7 @@ class GatewayCore:
         if self.gate.residual is not None:
             self.gate.residual.record(e_hat, u1, now)
         self._u_prev = u
-        record = self._record(now, u2, e_hat, u1, u, mode, reason, angle, speed, gamma_d, t0)
+        record = self._record(now, u2, e_hat, u1, u, mode, reason, angle, speed, gamma_d, gain, t0)
         return CycleResult(True, u, u2, u1, e_hat, mode, reason, record)
 
     def _run_model(self, u2: float, angle: float, speed: float, gamma_d: float, now: float) -> str:
@@ -344,8 +328,9 @@ class GatewayCore:
         self.gate.passthrough()
 
     def _record(self, now: float, u2: float, e_hat: float, u1: float, u: float, mode: str, reason: str,
-                angle: float, speed: float, gamma_d: float, t0: float) -> dict[str, Any]:
+                angle: float, speed: float, gamma_d: float, gain: float, t0: float) -> dict[str, Any]:
         torque = self._values[self._i_torque] if self._i_torque is not None else None
+        accel = self.accel.value
         # Inline NaN → None (x == x is False only for NaN): decoded CAN values are never infinite,
         # u2 and u are finite except on the bad_command path, ê is checked with isfinite.
         return {
@@ -356,5 +341,6 @@ class GatewayCore:
             "torque": torque if torque == torque else None,
             "speed": speed if speed == speed else None,
             "yaw_rate_desired": gamma_d if gamma_d == gamma_d else None,
+            "gain": gain, "accel": accel if accel == accel else None,
             "latency_s": self._timer() - t0,
         }

@@ -118,7 +118,8 @@ def build_wiring(config: GatewayConfig) -> Wiring:
     core = GatewayCore(roles=codec.roles, predictor=predictor, compensator=compensator, limits=limits,
                        period_s=comp.period_s, wheelbase_m=config.vehicle.wheelbase_m,
                        steer_ratio=config.vehicle.steer_ratio, enabled=comp.enabled,
-                       gain_schedule_m_s=comp.gain_schedule_m_s)
+                       gain_schedule_m_s=comp.gain_schedule_m_s,
+                       gain_schedule_accel_m_s2=comp.gain_schedule_accel_m_s2)
     frame_roles = tuple((role, rs.signal, rs.si_factor) for role, rs in config.roles.items()
                         if role not in ("command_in", "command_out") and rs.message == in_msg.name)
     return Wiring(config=config, codec=codec, core=core, command_frame_roles=frame_roles,

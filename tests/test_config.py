@@ -67,6 +67,7 @@ def config_data(model_path: Path | None, *, planner_channel: str = "dbw-planner"
     # kp 0.4, ki 0.5, kd 0, full gain at every speed.
     data["compensator"].update(kp=0.4, ki=0.5, kd=0.0)
     data["compensator"].pop("gain_schedule_speed_kmh", None)
+    data["compensator"].pop("gain_schedule_accel_m_s2", None)
     data["telemetry"]["enabled"] = telemetry_port is not None
     data["telemetry"]["listen"] = [f"tcp/127.0.0.1:{telemetry_port or free_port()}"]
     return data
@@ -94,11 +95,18 @@ def test_gain_schedule_loads_in_m_per_s(tmp_path: Path, good: dict, schedule: li
     assert cfg.compensator.gain_schedule_m_s == pytest.approx(tuple(v / 3.6 for v in schedule))
 
 
+def test_accel_schedule_loads_in_m_per_s2(tmp_path: Path, good: dict) -> None:
+    good["compensator"]["gain_schedule_accel_m_s2"] = [1, 2.5]
+    cfg = load_config(write_config(tmp_path / "gw.yaml", good))
+    assert cfg.compensator.gain_schedule_accel_m_s2 == (1.0, 2.5)
+
+
 def test_the_shipped_default_is_the_tuned_one() -> None:
     """config/gateway.yaml carries what `dbw-gateway evaluate tune` chose (docs/evaluation.md)."""
     cfg = load_config(EXAMPLE)
     assert (cfg.compensator.kp, cfg.compensator.ki, cfg.compensator.kd) == (0.6, 0.5, 0.0)
     assert cfg.compensator.gain_schedule_m_s == pytest.approx((15 / 3.6, 25 / 3.6, 30 / 3.6, 40 / 3.6))
+    assert cfg.compensator.gain_schedule_accel_m_s2 == (0.5, 1.5)
     assert cfg.model is not None and cfg.model.pinned
 
 
@@ -200,6 +208,12 @@ def test_vehicle_socketcan_example_validates(tmp_path: Path) -> None:
     (lambda d: d["compensator"].update(gain_schedule_speed_kmh=[25, 15]),
      "compensator.gain_schedule_speed_kmh: needs increasing speeds"),
     (lambda d: d["compensator"].update(gain_schedule_speed_kmh=20), "compensator.gain_schedule_speed_kmh: expected"),
+    (lambda d: d["compensator"].update(gain_schedule_accel_m_s2=[2.0, 1.0]),
+     "compensator.gain_schedule_accel_m_s2: needs 0 <= a_full < a_off"),
+    (lambda d: d["compensator"].update(gain_schedule_accel_m_s2=[1, 2, 3]),
+     "compensator.gain_schedule_accel_m_s2: expected [a_full, a_off]"),
+    (lambda d: d["compensator"].update(gain_schedule_accel_m_s2=["a", 2]),
+     "compensator.gain_schedule_accel_m_s2: expected [a_full, a_off]"),
     (lambda d: d["limits"].update(staleness_s=float("nan")), "limits.staleness_s: must be finite"),
     (lambda d: d["limits"].update(max_command_deg=600.0), "limits.max_command_deg: exceeds the range"),
     (lambda d: d["limits"].update(max_correction_deg=500.0), "limits.max_correction_deg: must not exceed"),

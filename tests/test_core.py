@@ -483,3 +483,35 @@ def test_four_point_gain_schedule_fades_in_and_out(tmp_path, speed, factor):
 def test_gain_schedule_must_be_increasing_speeds(tmp_path, schedule):
     with pytest.raises(ValueError):
         make_core(error_model(tmp_path), gain_schedule_m_s=schedule)
+
+
+# --------------------------------------------------------------------------- speed-change gain schedule
+
+
+def test_accel_schedule_fades_the_correction_out_while_the_speed_changes(tmp_path):
+    # band 1 → 2 m/s² of |dv/dt|; ê = u2 − θ = 0.04, kp = 0.5: full u1 = 0.02
+    core = make_core(error_model(tmp_path, taps=3), gain_schedule_accel_m_s2=(1.0, 2.0))
+    steady = warm(core, u2=0.05, cycles=5, angle=0.01, speed=10.0)
+    assert steady[-1].u1 == pytest.approx(0.02, abs=1e-6)
+    assert steady[-1].record["gain"] == 1.0 and steady[-1].record["accel"] == pytest.approx(0.0)
+    # braking at 1.5 m/s²: once the 0.2 s window holds only braking samples, half the correction
+    braking = [cycle(core, k, 0.05, angle=0.01, speed=10.0 - 1.5 * T * (k - 4)) for k in range(5, 12)]
+    last = braking[-1]
+    assert last.record["accel"] == pytest.approx(-1.5)
+    assert last.record["gain"] == pytest.approx(0.5)
+    assert last.reason == "" and last.u1 == pytest.approx(0.01, abs=1e-6)
+    # hard acceleration at 3 m/s²: no correction, but still compensating mode (not a pass-through)
+    hard = [cycle(core, k, 0.05, angle=0.01, speed=8.95 + 3.0 * T * (k - 11)) for k in range(12, 20)]
+    assert hard[-1].record["gain"] == 0.0 and hard[-1].u1 == 0.0 and hard[-1].reason == ""
+
+
+def test_unknown_accel_after_stale_reports_means_no_correction(tmp_path):
+    core = make_core(error_model(tmp_path, taps=2), gain_schedule_accel_m_s2=(1.0, 2.0))
+    warm(core, u2=0.05, cycles=5, angle=0.01, speed=10.0)
+    stale = core.on_command(0.05, True, 5 * T + 0.5)            # no report for 0.5 s
+    assert stale.reason == "stale_reports" and stale.record["accel"] is None
+    # fresh reports again: the model warms up (2 taps) while dv/dt is still unknown for one cycle
+    first = [cycle(core, k, 0.05, angle=0.01, speed=10.0) for k in range(20, 24)]
+    assert [r.record["accel"] is None for r in first] == [True, True, False, False]
+    assert all(r.u1 == 0.0 for r in first[:2])
+    assert first[-1].u1 == pytest.approx(0.02, abs=1e-6)

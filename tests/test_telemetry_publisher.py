@@ -199,7 +199,7 @@ def test_provider_fields_cannot_forge_the_envelope():
         status = publisher.status(7)
     finally:
         publisher.close()
-    assert (status["v"], status["seq"], status["session"]) == ("1.0", 7, publisher.session_id)
+    assert (status["v"], status["seq"], status["session"]) == (schema.SCHEMA_VERSION, 7, publisher.session_id)
     assert status["frames_in"] == 1
     json.loads(schema.encode(status))
 

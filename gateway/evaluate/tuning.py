@@ -30,6 +30,9 @@ SCHEDULE_CANDIDATES_KMH = ((15.0, 25.0), (15.0, 25.0, 40.0, 50.0), (15.0, 25.0, 
 SCHEDULE_SCENARIOS = ("dlc", "slopes", "uturn")
 SCHEDULE_SPEEDS = ((30.0, 0.30), (45.0, 0.70))      # (km/h, the planner rule's k there)
 SCHEDULE_DELAYS_S = (0.2, 0.3)
+# |dv/dt| bands tried after the speed band, m/s² (a_full, a_off), from none to the most restrictive.
+ACCEL_SCHEDULE_CANDIDATES_M_S2 = (None, (2.0, 3.0), (1.5, 2.5), (1.0, 2.0), (0.5, 1.5))
+ACCEL_SCHEDULE_MARGIN_PCT = 2.5
 
 
 def tune_planner(config_path: Path, seeds, jobs, progress) -> dict[float, dict]:
@@ -78,44 +81,101 @@ def tune_gains(config_path: Path, base: GatewayConfig, k: float, seeds, jobs, pr
 
 
 def _schedule_job(args):
-    case, schedule_kmh, config_path, model_path = args
+    case, overrides, config_path, model_path = args
     from dataclasses import replace
 
     from ..config import load_config
     from .runner import run_variant
 
     base = load_config(config_path, validate_model=False)
-    if schedule_kmh is None:
+    if overrides is None:
         return case, None, run_variant(case, Variant(ORIGINAL), config_path, base=base).metrics
-    sched = tuple(v / 3.6 for v in schedule_kmh)
-    base = replace(base, compensator=replace(base.compensator, gain_schedule_m_s=sched))
-    return case, schedule_kmh, run_variant(case, Variant("tdnn", model_path), config_path, base=base).metrics
+    base = replace(base, compensator=replace(base.compensator, **dict(overrides)))
+    return case, overrides, run_variant(case, Variant("tdnn", model_path), config_path, base=base).metrics
 
 
-def tune_schedule(config_path: Path, base: GatewayConfig, seeds, jobs) -> dict:
-    """The widest speed band whose compensation makes no case worse by more than 5 % in max error."""
+def _run_schedules(cases, candidates, config_path: Path, model_path, jobs, progress, desc) -> dict:
+    """{candidate: {(scenario, km/h, tau, dynamics): (original max e, compensated max e) per seed}}."""
     from concurrent.futures import ProcessPoolExecutor
 
+    from .campaign import _progress
+
+    tasks = [(c, cand, config_path, model_path) for c in cases for cand in (None, *candidates)]
+    bar = _progress(len(tasks), desc, progress)
+    with ProcessPoolExecutor(max_workers=jobs or 2) as pool:
+        results = []
+        for out in pool.map(_schedule_job, tasks, chunksize=2):
+            results.append(out)
+            bar.update(1)
+    bar.close()
+    original = {c: m for c, cand, m in results if cand is None}
+    table: dict = {cand: {} for cand in candidates}
+    for c, cand, m in results:
+        if cand is not None:
+            key = (c.scenario, c.speed_kmh, c.delay_s, c.dynamics)
+            table[cand].setdefault(key, []).append((original[c].max_abs_lateral_error_m, m.max_abs_lateral_error_m))
+    return table
+
+
+def _improvement_of_mean(pairs) -> float:
+    base = float(np.mean([a for a, _ in pairs]))
+    return 100.0 * (base - float(np.mean([b for _, b in pairs]))) / base
+
+
+def tune_schedule(config_path: Path, base: GatewayConfig, seeds, jobs, progress=False) -> dict:
+    """The widest speed band whose compensation makes no case worse by more than 5 % in max error.
+
+    Run without the speed-change schedule (it is chosen after this, for the band chosen here).
+    """
     if base.model is None:
         return {}
     cases = [Case(scenario=sc, speed_kmh=v, seed=s, lookahead_gain_s=k, delay_s=tau)
              for sc in SCHEDULE_SCENARIOS for v, k in SCHEDULE_SPEEDS for s in seeds[:3] for tau in SCHEDULE_DELAYS_S]
-    tasks = [(c, sch, config_path, base.model.path) for c in cases for sch in (None, *SCHEDULE_CANDIDATES_KMH)]
-    with ProcessPoolExecutor(max_workers=jobs or 2) as pool:
-        results = list(pool.map(_schedule_job, tasks))
-    original = {c: m for c, sch, m in results if sch is None}
+    candidates = [(("gain_schedule_m_s", tuple(v / 3.6 for v in sch)), ("gain_schedule_accel_m_s2", None))
+                  for sch in SCHEDULE_CANDIDATES_KMH]
+    results = _run_schedules(cases, candidates, config_path, base.model.path, jobs, progress, "speed band")
     table = []
-    for sch in SCHEDULE_CANDIDATES_KMH:
-        groups: dict[tuple, list[tuple[float, float]]] = {}
-        for c, s, m in results:
-            if s == sch:
-                key = (c.scenario, c.speed_kmh, c.delay_s)
-                groups.setdefault(key, []).append((original[c].max_abs_lateral_error_m, m.max_abs_lateral_error_m))
-        rows = {f"{k[0]} {k[1]:g} km/h tau={k[2]:g}": 100.0 * (np.mean([a for a, _ in v]) - np.mean([b for _, b in v]))
-                / np.mean([a for a, _ in v]) for k, v in groups.items()}
+    for sch, cand in zip(SCHEDULE_CANDIDATES_KMH, candidates, strict=True):
+        rows = {f"{k[0]} {k[1]:g} km/h tau={k[2]:g}": _improvement_of_mean(v) for k, v in results[cand].items()}
         table.append({"schedule_kmh": list(sch), "max_e_improvement_pct": rows, "worst_pct": min(rows.values())})
     admissible = [r for r in table if r["worst_pct"] >= -protocol.MATERIALLY_WORSE_PCT]
     return {"seeds": list(seeds[:3]), "candidates": table, "chosen": admissible[0] if admissible else None}
+
+
+def tune_accel_schedule(config_path: Path, base: GatewayConfig, speed_band_kmh, seeds, jobs, progress) -> dict:
+    """The least restrictive |dv/dt| band that keeps every sweep case within ACCEL_SCHEDULE_MARGIN_PCT.
+
+    Over the whole sweep grid (protocol.SWEEP_*, the planner rule's k per speed) on tuning seeds; cases
+    whose baseline diverges are left out, as in the sweep. The margin is half the 5 % of the issue's
+    rule: the evaluation seeds differ from the tuning seeds in noise, and the first schedule, chosen
+    at the 5 % edge, came out 3-4 % further down on them.
+    """
+    from .sweep import DIVERGED_MAX_ERROR_M, sweep_cases
+
+    if base.model is None or speed_band_kmh is None:
+        return {}
+    speed = ("gain_schedule_m_s", tuple(v / 3.6 for v in speed_band_kmh))
+    candidates = [(speed, ("gain_schedule_accel_m_s2", None if band is None else tuple(band)))
+                  for band in ACCEL_SCHEDULE_CANDIDATES_M_S2]
+    cases = sweep_cases(protocol.SWEEP_SPEEDS_KMH, protocol.SWEEP_DELAYS_S, protocol.SWEEP_DYNAMICS,
+                        protocol.SWEEP_SCENARIOS, seeds[:3])
+    results = _run_schedules(cases, candidates, config_path, base.model.path, jobs, progress, "accel band")
+    table = []
+    for band, cand in zip(ACCEL_SCHEDULE_CANDIDATES_M_S2, candidates, strict=True):
+        rows = {}
+        for key, pairs in results[cand].items():
+            if np.mean([a for a, _ in pairs]) > DIVERGED_MAX_ERROR_M:
+                continue
+            rows[f"{key[0]} {key[1]:g} km/h tau={key[2]:g} {key[3]}"] = _improvement_of_mean(pairs)
+        worst = min(rows, key=rows.get)
+        dlc = rows.get("dlc 30 km/h tau=0.2 st")
+        table.append({"accel_band_m_s2": None if band is None else list(band), "worst_case": worst,
+                      "worst_pct": rows[worst], "dlc_30_pct": dlc,
+                      "worse_than_5pct": sorted(k for k, v in rows.items() if v < -protocol.MATERIALLY_WORSE_PCT),
+                      "max_e_improvement_pct": rows})
+    admissible = [r for r in table if r["worst_pct"] >= -ACCEL_SCHEDULE_MARGIN_PCT]
+    return {"seeds": list(seeds[:3]), "speed_band_kmh": list(speed_band_kmh), "margin_pct": ACCEL_SCHEDULE_MARGIN_PCT,
+            "candidates": table, "chosen": admissible[0] if admissible else None}
 
 
 def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: int | None, progress: bool,
@@ -131,9 +191,11 @@ def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
     planner = tune_planner(config_path, seeds, jobs, progress)
     k30 = planner[30.0]["chosen_k"]
     gains = tune_gains(config_path, base, k30, seeds, jobs, progress)
-    schedule = tune_schedule(config_path, base, seeds, jobs)
+    schedule = tune_schedule(config_path, base, seeds, jobs, progress)
+    band = schedule["chosen"]["schedule_kmh"] if schedule and schedule["chosen"] else None
+    accel = tune_accel_schedule(config_path, base, band, seeds, jobs, progress)
     data = {"seeds": list(seeds), "planner": {str(v): p for v, p in planner.items()}, "gains": gains,
-            "schedule": schedule}
+            "schedule": schedule, "accel_schedule": accel}
     write_json(out_dir / "tuning.json", data)
     lines = ["# Tuning (tuning seeds only)", "", "## Planner look-ahead rule", "",
              "| speed [km/h] | chosen k [s] | grid: k → mean cones hit / mean max e [m] |", "| --- | --- | --- |"]
@@ -163,6 +225,19 @@ def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
         for r in schedule["candidates"]:
             lines.append(f"| {r['schedule_kmh']} | " + " | ".join(f"{r['max_e_improvement_pct'][c]:+.1f}" for c in cases)
                          + f" | {r['worst_pct']:+.1f} |")
+    if accel:
+        chosen = accel["chosen"]["accel_band_m_s2"] if accel["chosen"] else "none admissible"
+        lines += ["", "## Speed-change gain schedule (seeds " + ", ".join(map(str, accel["seeds"])) + ")", "",
+                  f"The whole sweep grid (96 cases, planner rule's k per speed) with the speed band "
+                  f"{accel['speed_band_kmh']} km/h; max-error improvement of the seed-mean, baseline-diverged "
+                  f"cases left out. Chosen: the least restrictive |dv/dt| band whose worst case is not worse "
+                  f"than -{accel['margin_pct']:g} %: {chosen} m/s².", "",
+                  "| \\|dv/dt\\| band [m/s²] | DLC 30 km/h τ 0.2 st [%] | worst case | worst [%] | cases worse than -5 % |",
+                  "| --- | --- | --- | --- | --- |"]
+        for r in accel["candidates"]:
+            worse = ", ".join(r["worse_than_5pct"]) or "none"
+            lines.append(f"| {r['accel_band_m_s2'] or 'none'} | {r['dlc_30_pct']:+.1f} | {r['worst_case']} | "
+                         f"{r['worst_pct']:+.1f} | {worse} |")
     text = "\n".join(lines) + "\n"
     (out_dir / "summary.md").write_text(text)
     if not quiet:

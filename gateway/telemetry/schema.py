@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
 SCHEMA_MAJOR = 1
 
 # Envelope fields the publisher adds to every record (cycle, status and query replies).
@@ -37,6 +37,8 @@ CYCLE_FIELDS: tuple[str, ...] = (
     "torque",            # N·m, steering-wheel torque
     "speed",             # m/s, vehicle speed
     "yaw_rate_desired",  # rad/s, γ_d that selects PI or PD
+    "gain",              # 0 … 1, share of u1 the gain schedule lets through (speed, dv/dt); since 1.1
+    "accel",             # m/s², dv/dt, slope of the speed over 0.2 s (null until known); since 1.1
     "latency_s",         # s, command frame received -> compensated frame handed to the bus
 )
 

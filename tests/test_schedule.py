@@ -1,0 +1,79 @@
+"""The gain schedule: ramps on speed and |dv/dt|, and the dv/dt estimate from the speed signal."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gateway.schedule import ACCELERATION_WINDOW_S, AccelerationEstimate, GainSchedule, ramp
+
+
+@pytest.mark.parametrize(("x", "value"), [(0.0, 0.0), (1.0, 0.0), (1.5, 0.5), (2.0, 1.0), (9.0, 1.0),
+                                          (math.nan, 0.0)])
+def test_ramp(x, value):
+    assert ramp(x, 1.0, 2.0) == pytest.approx(value)
+
+
+def test_acceleration_is_the_slope_of_the_speed_over_the_window():
+    est = AccelerationEstimate(window_s=0.2)
+    values = [est.update(0.05 * k, 10.0 - 2.0 * 0.05 * k) for k in range(8)]
+    # half a window (0.1 s) of history is needed: samples 0 and 1 span only 0 and 0.05 s
+    assert math.isnan(values[0]) and math.isnan(values[1])
+    assert values[2:] == pytest.approx([-2.0] * 6)
+    assert est.value == pytest.approx(-2.0)
+
+
+def test_acceleration_forgets_what_is_older_than_the_window():
+    est = AccelerationEstimate(window_s=0.2)
+    for k in range(10):                       # 0 … 0.45 s at 10 m/s, then a step to 11 m/s
+        est.update(0.05 * k, 10.0)
+    assert est.value == pytest.approx(0.0)
+    est.update(0.5, 11.0)                     # oldest kept sample is at 0.3 s: slope 1 m/s over 0.2 s
+    assert est.value == pytest.approx(5.0)
+    for k in range(11, 16):
+        est.update(0.05 * k, 11.0)
+    assert est.value == pytest.approx(0.0)
+
+
+def test_a_non_finite_speed_or_a_reset_restarts_the_estimate():
+    est = AccelerationEstimate()
+    for k in range(5):
+        est.update(0.05 * k, 5.0 + 0.05 * k)
+    assert est.value == pytest.approx(1.0)
+    assert math.isnan(est.update(0.25, math.nan))
+    assert math.isnan(est.update(0.30, 5.0))
+    est.update(0.35, 5.0)
+    est.update(0.40, 5.0)
+    assert est.value == pytest.approx(0.0)
+    est.reset()
+    assert math.isnan(est.value)
+
+
+def test_window_default_and_validation():
+    assert AccelerationEstimate().window_s == ACCELERATION_WINDOW_S
+    with pytest.raises(ValueError):
+        AccelerationEstimate(window_s=0.0)
+
+
+@pytest.mark.parametrize(("accel", "factor"), [(0.0, 1.0), (1.0, 1.0), (1.5, 0.5), (-1.5, 0.5), (2.0, 0.0),
+                                               (-6.0, 0.0), (math.nan, 0.0)])
+def test_accel_band_fades_out_with_the_size_of_dv_dt(accel, factor):
+    schedule = GainSchedule(accel_m_s2=(1.0, 2.0))
+    assert schedule.active
+    assert schedule.factor(10.0, accel) == pytest.approx(factor)
+
+
+def test_the_schedule_is_the_smaller_of_the_speed_and_accel_factors():
+    schedule = GainSchedule(speed_m_s=(4.0, 8.0), accel_m_s2=(1.0, 2.0))
+    assert schedule.factor(6.0, 0.0) == pytest.approx(0.5)       # speed says 0.5
+    assert schedule.factor(10.0, 1.75) == pytest.approx(0.25)    # accel says 0.25
+    assert schedule.factor(6.0, 1.75) == pytest.approx(0.25)
+    assert not GainSchedule().active
+    assert GainSchedule().factor(0.0, math.nan) == 1.0           # no schedule: full gain
+
+
+@pytest.mark.parametrize("band", [(2.0, 1.0), (1.0, 1.0), (-1.0, 1.0), (1.0, 2.0, 3.0), (1.0, math.inf)])
+def test_accel_band_must_be_two_increasing_values(band):
+    with pytest.raises(ValueError, match="gain_schedule_accel_m_s2"):
+        GainSchedule(accel_m_s2=band)
