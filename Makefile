@@ -32,6 +32,7 @@ model: $(STAMP)
 evaluate: $(STAMP)
 	$(BIN)/dbw-gateway evaluate headline -o reports/headline
 	$(BIN)/dbw-gateway evaluate sweep -o reports/sweep
+	$(BIN)/dbw-gateway evaluate drives -o reports/drives
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -85,3 +85,47 @@ def test_demo_prints_the_headline_and_writes_figures(tmp_path):
     assert "original" in proc.stdout and "optimized" in proc.stdout
     assert "paper 44.4 %" in proc.stdout
     assert (tmp_path / "demo" / "path.png").is_file()
+
+
+def test_hard_braking_into_the_u_turn_fades_the_correction_out():
+    """The U-turn approached at 45 km/h (the sweep case the speed-change schedule is for), seed 7."""
+    case = Case(scenario="uturn", speed_kmh=45.0, delay_s=0.1, seed=PRECHOSEN_SEED, lookahead_gain_s=0.7)
+    original = run_variant(case, Variant("original"), DEFAULT_CONFIG)
+    optimized = run_variant(case, Variant("tdnn", MODEL), DEFAULT_CONFIG)
+    assert original.result.completed and optimized.result.completed
+    records = optimized.records
+    braking = [r for r in records if r["accel"] is not None and r["accel"] <= -1.5]
+    assert len(braking) >= 10, "the car brakes hard for at least 0.5 s on the approach"
+    assert all(r["gain"] == 0.0 and r["u1"] == 0.0 for r in braking)
+    assert all(r["reason"] == "" or r["u1"] == 0.0 for r in records)
+    assert optimized.metrics.max_abs_lateral_error_m <= \
+        (1.0 + protocol.MATERIALLY_WORSE_PCT / 100.0) * original.metrics.max_abs_lateral_error_m
+
+
+def test_drives_command_reports_a_held_out_road(tmp_path):
+    out = tmp_path / "drives"
+    proc = cli("evaluate", "drives", "--variants", "original,tdnn", "--roads", "21", "--lookahead", "0.3",
+               "--seeds", str(PRECHOSEN_SEED), "-o", str(out), "--no-progress", "-j", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "drives.json").read_text())
+    (row,) = data["rows"]
+    assert (row["variant"], row["road_seed"], row["lookahead_gain_s"]) == ("tdnn", 21, 0.3)
+    assert row["verdict"] in ("better", "same", "WORSE") and row["completed"]
+    (agg,) = data["aggregate"]
+    assert agg["mean_max_e_pct"] == pytest.approx(row["max_abs_lateral_error_m_improvement_of_mean_pct"])
+    assert "Held-out drives" in (out / "summary.md").read_text()
+
+
+def test_drives_refuse_tuning_seeds(tmp_path):
+    proc = cli("evaluate", "drives", "--seeds", "101", "-o", str(tmp_path / "d"), cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "tuning seeds" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_road_seed_picks_the_generated_road():
+    from gateway.evaluate.runner import sim_inputs
+
+    a, _ = sim_inputs(Case(scenario="rich", road_seed=21), DEFAULT_CONFIG)
+    b, _ = sim_inputs(Case(scenario="rich", road_seed=22), DEFAULT_CONFIG)
+    assert a.params["seed"] == 21 and b.params["seed"] == 22
+    assert a.path.length != b.path.length

@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from gateway.telemetry import schema
 from tests import telemetry_support as ts
 from tests.telemetry_support import GatewayRig, RawStream, ThreadedTool, cycle_record, endpoint, tool_args
 from tools import echo
@@ -47,7 +48,7 @@ def test_echo_json_lines_and_degrees(rig):
     assert tool.join() == 0
     records = [json.loads(line) for line in out.getvalue().splitlines()]
     assert [r["seq"] for r in records] == list(range(10))
-    assert all(r["key"] == "dbw/sim/gateway/cycle" and r["v"] == "1.0" for r in records)
+    assert all(r["key"] == "dbw/sim/gateway/cycle" and r["v"] == schema.SCHEMA_VERSION for r in records)
     line = echo.format_line("k", records[-1], ("u2", "speed"), degrees=True)
     u2_deg = float(line.split()[2].removeprefix("u2="))
     assert u2_deg == pytest.approx(records[-1]["u2"] * 57.29577951308232, rel=1e-5)

@@ -120,7 +120,7 @@ def test_record_refuses_major_version_2_once_and_keeps_recording_version_1(tmp_p
         assert tool.join() == 1
     finally:
         stream.close()
-    assert [r["v"] for r in read_jsonl(out)] == ["1.0"] * 3
+    assert [r["v"] for r in read_jsonl(out)] == [schema.SCHEMA_VERSION] * 3
     assert sum("'2.0' is not supported" in line for line in err.getvalue().splitlines()) == 1
     assert "refused 4 of an unknown schema version" in err.getvalue()
 

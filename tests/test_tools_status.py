@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from gateway.telemetry import schema
 from tests import telemetry_support as ts
 from tests.telemetry_support import GatewayRig, endpoint, tool_args
 from tools import status
@@ -30,7 +31,7 @@ def test_status_answers_with_counters_and_config_summary(rig):
     assert rig.wait_published()
     code, out, err = run_status("--connect", endpoint(rig.port))
     assert (code, err) == (0, "")
-    assert out.startswith(f"dbw/sim/gateway/status  (schema 1.0, session {rig.publisher.session_id})")
+    assert out.startswith(f"dbw/sim/gateway/status  (schema {schema.SCHEMA_VERSION}, session {rig.publisher.session_id})")
     lines = {line.split()[0]: line.split(None, 1)[1] for line in out.splitlines()[1:] if len(line.split()) > 1}
     assert lines["frames_out"] == "6" and lines["frames_bad"] == "0"
     assert lines["model_id"].startswith("tdnn-")

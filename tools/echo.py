@@ -20,7 +20,7 @@ from . import common
 ANGLE_FIELDS = frozenset({"u2", "e_hat", "u1", "u", "angle", "yaw_rate_desired"})
 HIDDEN_BY_DEFAULT = frozenset({"v", "session", "seq"})
 TABLE_DEFAULTS = {
-    "cycle": ("seq", "t", "u2", "e_hat", "u1", "u", "mode", "reason", "angle", "speed", "latency_s"),
+    "cycle": ("seq", "t", "u2", "e_hat", "u1", "u", "mode", "reason", "gain", "angle", "speed", "latency_s"),
     "status": ("seq", "uptime_s", "frames_in", "frames_out", "frames_forwarded", "frames_bad", "drops",
                "model_id"),
 }

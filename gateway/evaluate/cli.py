@@ -1,4 +1,4 @@
-"""`dbw-gateway evaluate headline|sweep|tune`: closed-loop evaluation through the real gateway loop."""
+"""`dbw-gateway evaluate headline|sweep|drives|tune`: closed-loop evaluation through the real gateway loop."""
 
 from __future__ import annotations
 
@@ -15,9 +15,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "evaluate", help="closed-loop evaluation: original (pass-through) vs compensated, on the simulator",
         description="Drive simulator scenarios with the real gateway loop between planner and ECU, once in "
                     "pass-through and once compensated (same seed, planner and plant), and report.")
-    parser.add_argument("what", nargs="?", default="headline", choices=("headline", "sweep", "tune"),
+    parser.add_argument("what", nargs="?", default="headline", choices=("headline", "sweep", "drives", "tune"),
                         help="headline: the paper's DLC case over the planner family (default); "
-                             "sweep: speeds × delays × dynamics × scenarios; tune: the documented tuning")
+                             "sweep: speeds × delays × dynamics × scenarios; drives: held-out random roads "
+                             "over the planner family; tune: the documented tuning")
     parser.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG, help="gateway config (model, gains)")
     parser.add_argument("-o", "--out", type=Path, default=None, help="report folder (default reports/<what>)")
     parser.add_argument("--variants", default=None,
@@ -29,6 +30,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--speeds", default=None, help="sweep: comma list of km/h")
     parser.add_argument("--delays", default=None, help="sweep: comma list of s")
     parser.add_argument("--scenarios", default=None, help="sweep: comma list of scenario names")
+    parser.add_argument("--roads", default=None, help="drives: comma list of road seeds (default: the held-out)")
     parser.add_argument("-j", "--jobs", type=int, default=None, help="worker processes (default: cores)")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
@@ -55,7 +57,7 @@ def _words(text: str | None) -> tuple[str, ...] | None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import load_config
-    from . import headline, sweep, tuning
+    from . import drives, headline, sweep, tuning
 
     config_path = args.config.resolve()
     base = load_config(config_path)
@@ -70,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
         sweep.run_sweep(seeds=_ints(args.seeds, "seeds"), speeds=_floats(args.speeds, "speeds"),
                         delays=_floats(args.delays, "delays"), dynamics=_words(args.dynamics),
                         scenarios=_words(args.scenarios), **common)
+    elif args.what == "drives":
+        drives.run_drives(seeds=_ints(args.seeds, "seeds"), lookaheads=_floats(args.lookahead, "lookahead"),
+                          roads=_ints(args.roads, "roads"), **common)
     else:
         tuning.run_tuning(seeds=_ints(args.seeds, "seeds"), **common)
     return 0

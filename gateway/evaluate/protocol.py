@@ -29,6 +29,13 @@ SWEEP_SPEEDS_KMH = (20.0, 30.0, 45.0, 60.0)
 SWEEP_DELAYS_S = (0.1, 0.2, 0.3)
 SWEEP_DYNAMICS = ("st", "mb")
 SWEEP_SCENARIOS = ("dlc", "straight", "uturn", "slopes")
+# Held-out drives (`evaluate drives`): rich-excitation roads generated from seeds that neither the
+# training (roads 11-14, models/make_default.sh) nor any design or tuning step has seen, driven at
+# 12-55 km/h with the real 0.2 s delay, over the planner family; a check that the design generalises
+# beyond the four sweep scenarios it was chosen on.
+HELDOUT_ROAD_SEEDS = (21, 22, 23, 24, 25)
+DRIVE_SEEDS = (1,)
+
 # A case counts as materially worse when the compensated max error exceeds the original by this much.
 MATERIALLY_WORSE_PCT = 5.0
 

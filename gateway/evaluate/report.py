@@ -106,14 +106,14 @@ def summarize(outcomes: Sequence[RunOutcome]) -> dict:
     groups: dict[tuple, dict[str, list[RunOutcome]]] = {}
     for out in outcomes:
         key = (out.case.scenario, out.case.speed_kmh, out.case.delay_s, out.case.dynamics,
-               out.case.lookahead_gain_s)
+               out.case.lookahead_gain_s, out.case.road_seed)
         groups.setdefault(key, {}).setdefault(out.variant, []).append(out)
     rows = []
     for key, variants in groups.items():
         base = variants.get(ORIGINAL)
         for name, runs in variants.items():
             row = {"scenario": key[0], "speed_kmh": key[1], "delay_s": key[2], "dynamics": key[3],
-                   "lookahead_gain_s": key[4], "variant": name, "seeds": [r.case.seed for r in runs],
+                   "lookahead_gain_s": key[4], "road_seed": key[5], "variant": name, "seeds": [r.case.seed for r in runs],
                    "completed": all(r.result.completed for r in runs)}
             for metric in TABLE_METRICS:
                 row[metric] = float(np.mean([getattr(r.metrics, metric) for r in runs]))
@@ -151,6 +151,14 @@ def markdown_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) ->
             cells.append("–" if value is None else (fmt.format(value) if fmt else str(value)))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def write_report(out_dir: Path, json_name: str, data: dict, text: str, quiet: bool = False) -> None:
+    """`<json_name>` (the data) and summary.md (the text) in `out_dir`; the text also to stdout."""
+    write_json(out_dir / json_name, data)
+    (out_dir / "summary.md").write_text(text)
+    if not quiet:
+        print(text)
 
 
 def write_json(path: Path, data: dict) -> Path:

@@ -29,10 +29,12 @@ class Case:
     dynamics: str = "st"                 # "st" single-track, "mb" multi-body
     seed: int = 1
     lookahead_gain_s: float = 0.3        # pure pursuit ld = ld0 + k·v
+    road_seed: int | None = None         # the road of a generated scenario (rich); None = its default
 
     def label(self) -> str:
         speed = "" if self.speed_kmh is None else f" {self.speed_kmh:g} km/h"
-        return (f"{self.scenario}{speed} tau={self.delay_s:g}s {self.dynamics} k={self.lookahead_gain_s:g} "
+        road = "" if self.road_seed is None else f" road={self.road_seed}"
+        return (f"{self.scenario}{road}{speed} tau={self.delay_s:g}s {self.dynamics} k={self.lookahead_gain_s:g} "
                 f"seed={self.seed}")
 
 
@@ -88,7 +90,9 @@ def sim_inputs(case: Case, config_path: Path):
     from ..sim.runner import settings_from_config
     from ..sim.scenarios import get_scenario
 
-    overrides = {} if case.speed_kmh is None else {"speed_kmh": case.speed_kmh}
+    overrides: dict[str, float] = {} if case.speed_kmh is None else {"speed_kmh": case.speed_kmh}
+    if case.road_seed is not None:
+        overrides["seed"] = case.road_seed
     scenario = get_scenario(case.scenario, **overrides)
     defaults = SimParams()
     params = replace(defaults,

@@ -9,7 +9,7 @@ import numpy as np
 from ..config import GatewayConfig
 from . import protocol
 from .campaign import run_campaign
-from .report import markdown_table, summarize, write_json
+from .report import markdown_table, summarize, write_report
 from .runner import ORIGINAL, Case
 from .variants import build_variants, default_variants
 
@@ -43,6 +43,23 @@ def classify(row: dict, base_row: dict | None) -> str:
     return "better" if pct > protocol.MATERIALLY_WORSE_PCT else "same"
 
 
+def judge(rows: list[dict], key) -> tuple[dict, list[dict]]:
+    """({key: original row}, compensated rows with base_max_e, passthrough_share and verdict, sorted)."""
+    originals = {key(r): r for r in rows if r["variant"] == ORIGINAL}
+    table = []
+    for row in rows:
+        if row["variant"] == ORIGINAL:
+            continue
+        base_row = originals.get(key(row))
+        row["base_max_e"] = base_row["max_abs_lateral_error_m"] if base_row else None
+        total = sum(row["mode_time_s"].values())
+        row["passthrough_share"] = 100.0 * row["mode_time_s"].get("passthrough", 0.0) / total if total else 0.0
+        row["verdict"] = classify(row, base_row)
+        table.append(row)
+    table.sort(key=lambda r: (*key(r), r["variant"]))
+    return originals, table
+
+
 COLUMNS = [
     ("scenario", "scenario", ""),
     ("speed_kmh", "km/h", "{:g}"),
@@ -70,19 +87,7 @@ def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: in
     outcomes = run_campaign(cases, chosen, config_path, jobs=jobs, keep_series=False, progress=progress,
                             desc="sweep")
     rows = summarize(outcomes)["rows"]
-    key = lambda r: (r["scenario"], r["speed_kmh"], r["delay_s"], r["dynamics"])  # noqa: E731
-    originals = {key(r): r for r in rows if r["variant"] == ORIGINAL}
-    table = []
-    for row in rows:
-        if row["variant"] == ORIGINAL:
-            continue
-        base_row = originals.get(key(row))
-        row["base_max_e"] = base_row["max_abs_lateral_error_m"] if base_row else None
-        total = sum(row["mode_time_s"].values())
-        row["passthrough_share"] = 100.0 * row["mode_time_s"].get("passthrough", 0.0) / total if total else 0.0
-        row["verdict"] = classify(row, base_row)
-        table.append(row)
-    table.sort(key=lambda r: (*key(r), r["variant"]))
+    originals, table = judge(rows, lambda r: (r["scenario"], r["speed_kmh"], r["delay_s"], r["dynamics"]))
     counts: dict[str, dict[str, int]] = {}
     for row in table:
         counts.setdefault(row["variant"], {}).setdefault(row["verdict"], 0)
@@ -96,7 +101,6 @@ def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: in
                          "materially_worse_pct": protocol.MATERIALLY_WORSE_PCT,
                          "diverged_max_error_m": DIVERGED_MAX_ERROR_M},
             "verdicts": counts, "rows": table, "originals": list(originals.values())}
-    write_json(out_dir / "sweep.json", data)
     text = "\n".join([
         "# Robustness sweep", "",
         f"Seeds {data['protocol']['seeds']}, means over seeds; improvement of the seed-mean vs original. "
@@ -105,7 +109,5 @@ def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: in
         "Verdicts: " + "; ".join(f"{v}: " + ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
                                  for v, c in counts.items()), "",
         markdown_table(table, COLUMNS), ""])
-    (out_dir / "summary.md").write_text(text)
-    if not quiet:
-        print(text)
+    write_report(out_dir, "sweep.json", data, text, quiet)
     return data
