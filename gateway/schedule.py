@@ -55,6 +55,8 @@ class AccelerationEstimate:
         if not (math.isfinite(window_s) and window_s > 0.0):
             raise ValueError(f"window_s must be > 0, got {window_s}")
         self.window_s = float(window_s)
+        self._keep_s = self.window_s - 1e-9
+        self._min_span_s = 0.5 * self.window_s
         self._samples: deque[tuple[float, float]] = deque()
         self.value = math.nan
 
@@ -65,18 +67,19 @@ class AccelerationEstimate:
 
     def update(self, now: float, speed: float) -> float:
         """Add the speed (m/s) seen at `now` (s); dv/dt, NaN until half a window of history."""
-        samples = self._samples
-        if not math.isfinite(speed):
+        if speed != speed or speed in (math.inf, -math.inf):
             self.reset()
             return self.value
+        samples = self._samples
         samples.append((now, speed))
-        oldest = now - self.window_s + 1e-9     # keep the newest sample at least one window old
+        oldest = now - self._keep_s             # keep the newest sample at least one window old
         while len(samples) > 2 and samples[1][0] <= oldest:
             samples.popleft()
         t0, v0 = samples[0]
         span = now - t0
-        self.value = (speed - v0) / span if span >= 0.5 * self.window_s else math.nan
-        return self.value
+        value = (speed - v0) / span if span >= self._min_span_s else math.nan
+        self.value = value
+        return value
 
 
 class GainSchedule:
@@ -86,10 +89,7 @@ class GainSchedule:
                  accel_m_s2: tuple[float, ...] | None = None):
         self.speed_m_s = _increasing(speed_m_s, (2, 4), "gain_schedule_m_s")
         self.accel_m_s2 = _increasing(accel_m_s2, (2,), "gain_schedule_accel_m_s2")
-
-    @property
-    def active(self) -> bool:
-        return self.speed_m_s is not None or self.accel_m_s2 is not None
+        self.active = self.speed_m_s is not None or self.accel_m_s2 is not None
 
     def speed_factor(self, speed: float) -> float:
         points = self.speed_m_s
@@ -109,4 +109,23 @@ class GainSchedule:
         return 1.0 - ramp(abs(accel), points[0], points[1])
 
     def factor(self, speed: float, accel: float) -> float:
-        return min(self.speed_factor(speed), self.accel_factor(accel))
+        """min(speed_factor, accel_factor), in one pass: it runs every cycle."""
+        f = 1.0
+        p = self.speed_m_s
+        if p is not None:
+            if not speed > p[0]:
+                return 0.0
+            if speed < p[1]:
+                f = (speed - p[0]) / (p[1] - p[0])
+            if len(p) == 4 and speed > p[2]:
+                if speed >= p[3]:
+                    return 0.0
+                f = min(f, 1.0 - (speed - p[2]) / (p[3] - p[2]))
+        q = self.accel_m_s2
+        if q is not None:
+            a = abs(accel)
+            if not a < q[1]:            # beyond a_off, or unknown (NaN)
+                return 0.0
+            if a > q[0]:
+                f = min(f, 1.0 - (a - q[0]) / (q[1] - q[0]))
+        return f

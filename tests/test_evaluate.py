@@ -114,6 +114,7 @@ def test_drives_command_reports_a_held_out_road(tmp_path):
     (agg,) = data["aggregate"]
     assert agg["mean_max_e_pct"] == pytest.approx(row["max_abs_lateral_error_m_improvement_of_mean_pct"])
     assert "Held-out drives" in (out / "summary.md").read_text()
+    assert (out / "family.png").stat().st_size > 0
 
 
 def test_drives_refuse_tuning_seeds(tmp_path):

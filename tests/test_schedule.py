@@ -77,3 +77,13 @@ def test_the_schedule_is_the_smaller_of_the_speed_and_accel_factors():
 def test_accel_band_must_be_two_increasing_values(band):
     with pytest.raises(ValueError, match="gain_schedule_accel_m_s2"):
         GainSchedule(accel_m_s2=band)
+
+
+def test_the_one_pass_factor_equals_the_two_ramps():
+    schedule = GainSchedule(speed_m_s=(4.0, 8.0, 12.0, 14.0), accel_m_s2=(0.5, 1.5))
+    for speed in (-1.0, 0.0, 4.0, 5.0, 8.0, 10.0, 12.0, 13.0, 14.0, 20.0, math.nan):
+        for accel in (-3.0, -1.5, -1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 1.49, 1.5, 4.0, math.nan):
+            expected = min(schedule.speed_factor(speed), schedule.accel_factor(accel))
+            assert schedule.factor(speed, accel) == pytest.approx(expected, abs=1e-12), (speed, accel)
+    two = GainSchedule(speed_m_s=(4.0, 8.0))
+    assert [two.factor(v, math.nan) for v in (3.0, 6.0, 9.0)] == pytest.approx([0.0, 0.5, 1.0])

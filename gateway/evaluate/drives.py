@@ -67,9 +67,32 @@ def aggregate(table: list[dict]) -> list[dict]:
     return out
 
 
+def plot_family(summary: list[dict], path: Path) -> Path:
+    """Max-error improvement against the planner look-ahead, one line per gateway (mean, worst road)."""
+    from .report import _plt, _save
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for name in sorted({r["variant"] for r in summary}):
+        rows = sorted((r for r in summary if r["variant"] == name), key=lambda r: r["lookahead_gain_s"])
+        k = [r["lookahead_gain_s"] for r in rows]
+        line, = ax.plot(k, [r["mean_max_e_pct"] for r in rows], marker="o", lw=2.2 if name == "tdnn" else 1.2,
+                        label=f"{name} (mean over roads)")
+        ax.plot(k, [r["worst_max_e_pct"] for r in rows], ls=":", color=line.get_color(), lw=1)
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    ax.axhspan(-protocol.MATERIALLY_WORSE_PCT, protocol.MATERIALLY_WORSE_PCT, color="0.9", zorder=0,
+               label=f"±{protocol.MATERIALLY_WORSE_PCT:g} % (same)")
+    ax.set_xlabel("planner look-ahead gain k [s] (ld = 3 m + k·v)")
+    ax.set_ylabel("max-error improvement vs original [%]")
+    ax.set_title("Held-out roads: improvement by planner look-ahead (dotted: worst road)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    return _save(fig, path)
+
+
 def run_drives(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: int | None, progress: bool,
                baselines_dir: Path | None, variants: list[str] | None, seeds=None, lookaheads=None, roads=None,
-               quiet: bool = False) -> dict:
+               figures: bool = True, quiet: bool = False) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     names = variants or default_variants(base, baselines_dir)
     if ORIGINAL not in names:
@@ -98,6 +121,9 @@ def run_drives(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
         f"τ = 0.2 s, single-track, seeds {list(seeds)}; improvement vs original per road; WORSE = max error up "
         f"by more than {protocol.MATERIALLY_WORSE_PCT:g} %.", "",
         "## Per planner look-ahead, over the roads", "", markdown_table(summary, AGGREGATE_COLUMNS), "",
+        "![family](family.png)", "",
         "## Per road", "", markdown_table(table, COLUMNS), ""])
     write_report(out_dir, "drives.json", data, text, quiet)
+    if figures:
+        plot_family(summary, out_dir / "family.png")
     return data

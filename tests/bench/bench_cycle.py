@@ -23,6 +23,7 @@ sys.path.insert(0, str(REPO))
 
 from gateway.codec import RoleCodec  # noqa: E402
 from gateway.compensator import PiPdCompensator  # noqa: E402
+from gateway.config import load_config  # noqa: E402
 from gateway.core import GatewayCore  # noqa: E402
 from gateway.predictor import load_predictor  # noqa: E402
 from gateway.safety import SafetyLimits  # noqa: E402
@@ -54,9 +55,12 @@ def bench(features: tuple[str, ...], taps: int, tmp: Path) -> None:
     path, _ = write_mlp_model(tmp / f"bench_{taps}x{len(features)}.onnx", meta, scale=0.05)
     predictor, _ = load_predictor(path)
     limits = SafetyLimits(60 * DEG, 400 * DEG, 470 * DEG, 5.0, 0.1)
+    shipped = load_config(REPO / "config" / "gateway.yaml", validate_model=False).compensator
     core = GatewayCore(roles=codec.roles, predictor=predictor,
                        compensator=PiPdCompensator(0.4, 0.5, 0.05, T, 2 * DEG), limits=limits,
-                       period_s=T, wheelbase_m=2.85, steer_ratio=14.8)
+                       period_s=T, wheelbase_m=2.85, steer_ratio=14.8,
+                       gain_schedule_m_s=shipped.gain_schedule_m_s,                 # the shipped schedule
+                       gain_schedule_accel_m_s2=shipped.gain_schedule_accel_m_s2)
     cmd_msg = db.get_message_by_name("SteeringCmd")
     rep_msg = db.get_message_by_name("SteeringReport")
     n = WARMUP + CYCLES
