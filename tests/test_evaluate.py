@@ -130,3 +130,24 @@ def test_road_seed_picks_the_generated_road():
     b, _ = sim_inputs(Case(scenario="rich", road_seed=22), DEFAULT_CONFIG)
     assert a.params["seed"] == 21 and b.params["seed"] == 22
     assert a.path.length != b.path.length
+
+
+def test_accel_band_tuning_picks_the_least_restrictive_admissible_band(monkeypatch):
+    """The selection rule of `evaluate tune`'s speed-change step, on one sweep case and one tuning seed."""
+    from gateway.config import load_config
+    from gateway.evaluate import tuning
+
+    monkeypatch.setattr(protocol, "SWEEP_SPEEDS_KMH", (45.0,))
+    monkeypatch.setattr(protocol, "SWEEP_DELAYS_S", (0.1,))
+    monkeypatch.setattr(protocol, "SWEEP_DYNAMICS", ("st",))
+    monkeypatch.setattr(protocol, "SWEEP_SCENARIOS", ("uturn",))
+    monkeypatch.setattr(tuning, "ACCEL_SCHEDULE_CANDIDATES_M_S2", (None, (0.5, 1.5)))
+    base = load_config(DEFAULT_CONFIG)
+    result = tuning.tune_accel_schedule(DEFAULT_CONFIG, base, [15.0, 25.0, 30.0, 40.0], (101,), 2, False)
+    none, band = result["candidates"]
+    assert none["accel_band_m_s2"] is None and band["accel_band_m_s2"] == [0.5, 1.5]
+    assert list(none["max_e_improvement_pct"]) == ["uturn 45 km/h tau=0.1 st"]
+    admissible = [c for c in result["candidates"] if c["worst_pct"] >= -tuning.ACCEL_SCHEDULE_MARGIN_PCT]
+    assert result["chosen"] == (admissible[0] if admissible else None)
+    # the band can only take correction away: it is never worse than no band by more than noise
+    assert band["worst_pct"] >= none["worst_pct"] - 0.5

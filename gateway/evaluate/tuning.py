@@ -148,7 +148,7 @@ def tune_accel_schedule(config_path: Path, base: GatewayConfig, speed_band_kmh, 
     Over the whole sweep grid (protocol.SWEEP_*, the planner rule's k per speed) on tuning seeds; cases
     whose baseline diverges are left out, as in the sweep. The margin is half the 5 % of the issue's
     rule: the evaluation seeds differ from the tuning seeds in noise, and the first schedule, chosen
-    at the 5 % edge, came out 3-4 % further down on them.
+    at the 5 % edge, came out about 4 % further down on them.
     """
     from .sweep import DIVERGED_MAX_ERROR_M, sweep_cases
 
