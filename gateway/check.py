@@ -61,6 +61,7 @@ def print_summary(config: GatewayConfig, out: TextIO) -> None:
     c = config.compensator
     w(f"compensate {'on' if c.enabled else 'OFF (pass-through)'}: kp {c.kp:g}, ki {c.ki:g} 1/s, kd {c.kd:g} s, "
       f"T {c.period_s:g} s, w0 {_deg(c.yaw_rate_threshold_rad_s)} deg/s\n")
+    w(f"schedule   {_schedule_text(c.gain_schedule_m_s, c.gain_schedule_accel_m_s2)}\n")
     lim = config.limits
     w(f"limits     |u1| <= {_deg(lim.max_correction_rad)} deg, |du1/dt| <= {_deg(lim.max_correction_rate_rad_s)} "
       f"deg/s, |u| <= {_deg(lim.max_command_rad)} deg, a_lat <= {lim.max_lateral_accel_m_s2:g} m/s^2, "
@@ -76,3 +77,16 @@ def print_summary(config: GatewayConfig, out: TextIO) -> None:
         w("telemetry  off\n")
     for warning in config.warnings:
         w(f"warning    {warning}\n")
+
+
+def _schedule_text(speed_m_s: tuple[float, ...] | None, accel_m_s2: tuple[float, ...] | None) -> str:
+    """The gain schedule in the units of the config keys (km/h, m/s²)."""
+    parts = []
+    if speed_m_s is None:
+        parts.append("full correction at every speed")
+    else:
+        kmh = [f"{v * 3.6:g}" for v in speed_m_s]
+        parts.append(f"u1 fades in {kmh[0]}->{kmh[1]} km/h" + (f", out {kmh[2]}->{kmh[3]} km/h" if len(kmh) == 4 else ""))
+    if accel_m_s2 is not None:
+        parts.append(f"out as |dv/dt| grows {accel_m_s2[0]:g}->{accel_m_s2[1]:g} m/s^2")
+    return "; ".join(parts)

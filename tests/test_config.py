@@ -347,8 +347,16 @@ def test_check_prints_a_summary(tmp_path: Path, good: dict, capsys) -> None:
     assert f"{path}: OK" in out
     assert cfg.model.model_id in out and "taps 8" in out and "tau 0.2 s" in out
     assert "kp 0.4" in out and "w0 2 deg/s" in out
+    assert "schedule   full correction at every speed\n" in out
     assert "dbw/sim/gateway/cycle" in out and "0x064 SteeringCmd.SCMD" in out
     assert len(out.splitlines()) <= 24, "one screen"
+
+
+def test_check_shows_the_gain_schedule(tmp_path: Path, good: dict, capsys) -> None:
+    good["compensator"].update(gain_schedule_speed_kmh=[15, 25, 30, 40], gain_schedule_accel_m_s2=[0.5, 1.5])
+    assert main(["check", str(write_config(tmp_path / "gw.yaml", good))]) == 0
+    out = capsys.readouterr().out
+    assert "schedule   u1 fades in 15->25 km/h, out 30->40 km/h; out as |dv/dt| grows 0.5->1.5 m/s^2" in out
 
 
 def test_check_error_exits_2_with_one_line(tmp_path: Path, good: dict, capsys) -> None:
