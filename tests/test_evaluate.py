@@ -98,6 +98,8 @@ def test_hard_braking_into_the_u_turn_fades_the_correction_out():
     assert len(braking) >= 10, "the car brakes hard for at least 0.5 s on the approach"
     assert all(r["gain"] == 0.0 and r["u1"] == 0.0 for r in braking)
     assert all(r["reason"] == "" or r["u1"] == 0.0 for r in records)
+    gains = [r["gain"] for r in records]
+    assert optimized.metrics.mean_gain == pytest.approx(sum(gains) / len(gains)) and optimized.metrics.mean_gain < 0.5
     assert optimized.metrics.max_abs_lateral_error_m <= \
         (1.0 + protocol.MATERIALLY_WORSE_PCT / 100.0) * original.metrics.max_abs_lateral_error_m
 

@@ -29,6 +29,7 @@ COLUMNS = [
     ("max_abs_lateral_error_m_improvement_of_mean_pct", "max e [%]", "{:+.1f}"),
     ("rms_lateral_error_m_improvement_of_mean_pct", "RMS e [%]", "{:+.1f}"),
     ("rms_sw_rate_rad_s_improvement_of_mean_pct", "RMS sw-rate [%]", "{:+.1f}"),
+    ("mean_gain", "mean schedule gain", "{:.2f}"),
     ("verdict", "verdict", ""),
 ]
 

@@ -6,6 +6,7 @@ checked against hand-computed trajectories.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -96,6 +97,7 @@ class RunMetrics:
     cones_hit: int
     lane_violation_s: float
     mode_time_s: dict
+    mean_gain: float            # mean share of u1 the gain schedule let through, 0 … 1 (NaN: no records)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -162,4 +164,5 @@ def run_metrics(result, records: list[dict]) -> RunMetrics:
         lane_violation_s=len(hit_steps) * dt,
         mode_time_s=mode_time(np.array([r["t"] for r in records]), [r["mode"] for r in records])
         if len(records) >= 2 else {},
+        mean_gain=float(np.mean([r["gain"] for r in records])) if records else math.nan,
     )

@@ -28,6 +28,7 @@ TABLE_METRICS = {
     "lateral_jerk_cost": ("lateral jerk cost", "", 1.0),
     "cones_hit": ("cones hit", "", 1.0),
     "lane_violation_s": ("time outside lane bounds", "s", 1.0),
+    "mean_gain": ("mean share of u1 the gain schedule let through", "", 1.0),
 }
 
 
