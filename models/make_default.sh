@@ -40,5 +40,5 @@ sha256sum models/tdnn_default.onnx
 #    TDNN file is not touched; the report goes to $WORK, not docs/). About 6-10 minutes (the LSTM).
 "$GW" train "$WORK/train.npz" -o "$WORK/baselines" --export-baselines models/baselines \
     --networks bp,narx,lstm --table2-sizes "" \
-    --features command_in,measured_angle,torque,speed --taps 8 --tau docs/figures/learn_fig7_delay.json --starts 10 --lstm-starts 3 --lstm-epochs 15 --seed 0
+    --features command_in,measured_angle,torque,speed --taps 8 --tau docs/figures/learn_fig7_delay.json --starts 10 --lstm-starts 10 --lstm-epochs 15 --seed 0
 sha256sum models/baselines/*.onnx
