@@ -1,4 +1,4 @@
-"""Shared fixtures: repository paths."""
+"""Shared fixtures: repository paths, the telemetry test gateway."""
 
 from __future__ import annotations
 
@@ -36,3 +36,16 @@ def vcan0_problem() -> str | None:
     if Path("/sys/class/net/vcan0/operstate").read_text().strip() not in ("up", "unknown"):
         return "vcan0 is down (sudo ip link set up vcan0)"
     return None
+
+
+@pytest.fixture
+def rig(tmp_path: Path):
+    """A real gateway publishing telemetry on loopback Zenoh (tests/telemetry_support.GatewayRig).
+
+    tests/test_loop.py has a `rig` of its own (bus rig), which overrides this one there.
+    """
+    from tests.telemetry_support import GatewayRig
+
+    gateway = GatewayRig(tmp_path)
+    yield gateway
+    gateway.close()

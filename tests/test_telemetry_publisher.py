@@ -11,14 +11,7 @@ from gateway.telemetry import schema
 from gateway.telemetry.publisher import DropOldestQueue, NullTelemetry, TelemetryPublisher, make_telemetry
 from gateway.telemetry.settings import TelemetrySettings
 from gateway.telemetry.zenoh_session import open_session, zenoh_config
-from tests.telemetry_support import Collector, GatewayRig, endpoint, free_port, wait_until
-
-
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
+from tests.telemetry_support import Collector, endpoint, free_port, wait_until
 
 
 def settings_on(port: int, **overrides) -> TelemetrySettings:

@@ -7,11 +7,9 @@ import signal
 import subprocess
 import sys
 
-import pytest
-
 from gateway.cli import main as gateway_main
 from tests import telemetry_support as ts
-from tests.telemetry_support import REPO, GatewayRig, endpoint, wait_until
+from tests.telemetry_support import REPO, endpoint, reaped, wait_until
 
 
 def tool_process(name: str, *argv: str) -> subprocess.Popen:
@@ -19,17 +17,10 @@ def tool_process(name: str, *argv: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
-
-
 def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(rig, tmp_path):
     out = tmp_path / "live.jsonl"
     proc = tool_process("record", "-o", str(out), "--key", "cycle", "--config", str(rig.config_path))
-    try:
+    with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)
         rig.drive(20)
         # on disk while the recorder still runs: a crash now would lose nothing of these
@@ -37,10 +28,6 @@ def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
     assert f"record: 20 records (cycle 20) on dbw/sim/gateway/cycle -> {out}; gaps 0" in stderr
@@ -49,16 +36,12 @@ def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(
 
 def test_echo_process_ends_on_sigterm_with_a_summary(rig):
     proc = tool_process("echo", "--connect", endpoint(rig.port), "--key", "cycle")
-    try:
+    with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)
         rig.drive(5)
         assert rig.wait_published()
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, stderr
     assert len(stdout.splitlines()) == 5
     assert "echo: 5 records on dbw/sim/gateway/cycle" in stderr
@@ -99,14 +82,10 @@ def test_dbw_gateway_telemetry_errors(tmp_path, capsys):
 def test_echo_into_a_closed_pipe_stops_quietly(rig):
     proc = subprocess.Popen(f"{sys.executable} -m tools.echo --connect {endpoint(rig.port)} --key cycle | head -n 2",
                             shell=True, cwd=REPO, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
+    with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)
         rig.drive(10)
         stdout, stderr = proc.communicate(timeout=15)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert len(stdout.splitlines()) == 2
     assert "Traceback" not in stderr and "BrokenPipe" not in stderr
     assert "records on dbw/sim/gateway/cycle" in stderr     # ended through its summary

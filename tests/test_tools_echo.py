@@ -9,15 +9,8 @@ import pytest
 
 from gateway.telemetry import schema
 from tests import telemetry_support as ts
-from tests.telemetry_support import GatewayRig, RawStream, ThreadedTool, cycle_record, endpoint, tool_args
+from tests.telemetry_support import RawStream, ThreadedTool, cycle_record, endpoint, tool_args
 from tools import echo
-
-
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
 
 
 def start_echo(port: int, *argv: str) -> tuple[ThreadedTool, io.StringIO, io.StringIO]:

@@ -9,7 +9,7 @@ import re
 import pytest
 
 from tests import telemetry_support as ts
-from tests.telemetry_support import GatewayRig, ThreadedTool, cycle_record, endpoint, tool_args
+from tests.telemetry_support import ThreadedTool, cycle_record, endpoint, reaped, tool_args
 from tools import plot
 
 
@@ -31,13 +31,6 @@ def test_sliding_window_starts_over_when_the_gateway_clock_goes_back():
     assert len(window) == 1 and window.cleared == 1
     window.add({"v": "1.0", "seq": 1, "session": "new"})        # no time: not plottable, skipped
     assert len(window) == 1
-
-
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
 
 
 def test_plot_save_writes_a_png_of_the_live_records(rig, tmp_path):
@@ -76,14 +69,10 @@ def test_plot_live_mode_redraws_while_records_arrive(rig):
     proc = subprocess.Popen([sys.executable, "-m", "tools.plot", "--connect", endpoint(rig.port), "--count", "20",
                              "--window", "0.5"], cwd=ts.REPO, text=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env={**os.environ, "MPLBACKEND": "Agg"})
-    try:
+    with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)
         rig.drive(20)
         _, stderr = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
     # 20 records 0.05 s apart (gateway clock, real time here), a 0.5 s window: about the last 11 remain

@@ -11,15 +11,8 @@ import pytest
 from gateway.errors import UserError
 from gateway.telemetry import schema
 from tests import telemetry_support as ts
-from tests.telemetry_support import GatewayRig, RawStream, ThreadedTool, cycle_record, endpoint, tool_args
+from tests.telemetry_support import RawStream, ThreadedTool, cycle_record, endpoint, tool_args
 from tools import record
-
-
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
 
 
 def start_record(port: int, *argv: str) -> tuple[ThreadedTool, io.StringIO]:

@@ -5,19 +5,10 @@ from __future__ import annotations
 import io
 import json
 
-import pytest
-
 from gateway.telemetry import schema
 from tests import telemetry_support as ts
-from tests.telemetry_support import GatewayRig, endpoint, tool_args
+from tests.telemetry_support import endpoint, tool_args
 from tools import status
-
-
-@pytest.fixture
-def rig(tmp_path):
-    gateway = GatewayRig(tmp_path)
-    yield gateway
-    gateway.close()
 
 
 def run_status(*argv: str) -> tuple[int, str, str]:
