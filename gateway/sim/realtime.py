@@ -16,7 +16,7 @@ import can
 
 from .logs import PLANNER_CHANNEL, VEHICLE_CHANNEL, open_can_log, write_trajectory_csv
 from .plant import Plant, SimSettings
-from .runner import SimResult
+from .runner import SimResult, deliver_to_ecu, send_all
 from .scenarios import Scenario
 
 
@@ -34,24 +34,14 @@ def run_realtime(scenario: Scenario, settings: SimSettings, planner_bus: can.Bus
     started = clock()
     try:
         while not plant.finished and not stop.is_set():
-            for msg in plant.planner_frames():
-                planner_bus.send(msg)
-                frames["planner_sent"] += 1
-                if log:
-                    msg.channel = PLANNER_CHANNEL
-                    log(msg)
+            sent = plant.planner_frames()
+            send_all(sent, planner_bus.send, log, PLANNER_CHANNEL)
+            frames["planner_sent"] += len(sent)
             # everything that arrived for the ECU since the last step
-            msg = vehicle_bus.recv(0.0)
-            while msg is not None:
-                if plant.on_vehicle_frame(msg):
-                    frames["ecu_received"] += 1
-                    if log:
-                        msg.timestamp = plant.now
-                        msg.channel = VEHICLE_CHANNEL
-                        log(msg)
-                elif shared:
-                    frames["planner_received"] += 1
-                msg = vehicle_bus.recv(0.0)
+            taken, other = deliver_to_ecu(plant, vehicle_bus.recv, log)
+            frames["ecu_received"] += taken
+            if shared:
+                frames["planner_received"] += other
             if not shared:
                 msg = planner_bus.recv(0.0)
                 while msg is not None:
@@ -64,12 +54,9 @@ def run_realtime(scenario: Scenario, settings: SimSettings, planner_bus: can.Bus
                 sleep(wait)
             elif wait < -dt:
                 frames["overruns"] += 1
-            for msg in plant.report_frames():
-                vehicle_bus.send(msg)
-                frames["reports_sent"] += 1
-                if log:
-                    msg.channel = VEHICLE_CHANNEL
-                    log(msg)
+            reports = plant.report_frames()
+            send_all(reports, vehicle_bus.send, log, VEHICLE_CHANNEL)
+            frames["reports_sent"] += len(reports)
     finally:
         wall = clock() - started
         if logger is not None:

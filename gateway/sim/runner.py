@@ -163,7 +163,28 @@ class SimResult:
         return sorted(hits)
 
 
-def _send_all(msgs: list[can.Message], send, log, channel: int) -> None:
+def deliver_to_ecu(plant, recv, log) -> tuple[int, int]:
+    """Hand every frame waiting on the vehicle bus to the plant's ECU, logging those it took.
+
+    Returns (frames the ECU took, other frames): on a shared bus the others are the planner's own.
+    """
+    taken = other = 0
+    msg = recv(0.0)
+    while msg is not None:
+        if plant.on_vehicle_frame(msg):
+            taken += 1
+            if log:
+                msg.timestamp = plant.now
+                msg.channel = VEHICLE_CHANNEL
+                msg.is_rx = True
+                log(msg)
+        else:
+            other += 1
+        msg = recv(0.0)
+    return taken, other
+
+
+def send_all(msgs: list[can.Message], send, log, channel: int) -> None:
     """Send each frame on its bus and, when logging, log it on the bus's log channel."""
     for msg in msgs:
         send(msg)
@@ -211,23 +232,14 @@ def run_lockstep(scenario: Scenario, settings: SimSettings | None = None,
         log = logger.on_message_received if logger is not None else None
         while not plant.finished:
             sent = plant.planner_frames()
-            _send_all(sent, planner_send, log, PLANNER_CHANNEL)
+            send_all(sent, planner_send, log, PLANNER_CHANNEL)
             frames["planner_sent"] += len(sent)
             if sent:
                 poll(0.0)
-            msg = vehicle_recv(0.0)
-            while msg is not None:
-                if plant.on_vehicle_frame(msg):
-                    frames["ecu_received"] += 1
-                    if log:
-                        msg.timestamp = plant.now
-                        msg.channel = VEHICLE_CHANNEL
-                        msg.is_rx = True
-                        log(msg)
-                msg = vehicle_recv(0.0)
+            frames["ecu_received"] += deliver_to_ecu(plant, vehicle_recv, log)[0]
             plant.advance()
             reports = plant.report_frames()
-            _send_all(reports, vehicle_send, log, VEHICLE_CHANNEL)
+            send_all(reports, vehicle_send, log, VEHICLE_CHANNEL)
             frames["reports_sent"] += len(reports)
             if reports:
                 poll(0.0)
