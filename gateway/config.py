@@ -14,7 +14,6 @@ or `compensator.enabled: false` configure a deliberate pass-through gateway.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import re
 from collections.abc import Mapping
@@ -27,6 +26,7 @@ import cantools
 import numpy as np
 import yaml
 
+from .digest import file_sha256
 from .errors import UserError
 from .model_meta import DERIVED_FEATURES, METADATA_KEY, ROLE_FEATURES, ModelMetadata
 from .telemetry.settings import TelemetrySettings
@@ -564,14 +564,6 @@ def _check_command_pair(roles: Mapping[str, RoleSignal], db: cantools.database.c
 # ------------------------------------------------------------------------------------------- model
 
 
-def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def validate_model_file(path: Path, pinned_sha256: str | None, config_file: Path | None = None) -> ModelConfig:
     """Open the ONNX file the way the gateway will and check it against its own metadata."""
     import onnxruntime as ort
@@ -579,15 +571,15 @@ def validate_model_file(path: Path, pinned_sha256: str | None, config_file: Path
     where = f"{config_file}: model.path" if config_file else "model"
     if not path.is_file():
         raise UserError(f"{where}: model file not found: {path}")
-    actual = sha256_of(path)
+    actual = file_sha256(path)
     if pinned_sha256 is not None and actual != pinned_sha256:
         raise UserError(f"{path}: sha256 mismatch: file has {actual}, model.sha256 in "
                         f"{config_file or 'the config'} pins {pinned_sha256}")
+    from .predictor import session_options
+
     try:
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1
-        options.inter_op_num_threads = 1
-        session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(str(path), sess_options=session_options(),
+                                       providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types for a corrupt file
         raise UserError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0]})") from None
     props = session.get_modelmeta().custom_metadata_map

@@ -109,7 +109,7 @@ def build_wiring(config: GatewayConfig) -> Wiring:
     codec = RoleCodec(config.database, roles, enable_signal=enable_signal)
     predictor = None
     if config.model is not None:
-        predictor = OnnxPredictor(config.model.path, config.model.metadata)
+        predictor = OnnxPredictor(config.model.path, config.model.metadata, sha256=config.model.sha256)
     comp = config.compensator
     compensator = PiPdCompensator(comp.kp, comp.ki, comp.kd, comp.period_s, comp.yaw_rate_threshold_rad_s)
     lim = config.limits

@@ -10,23 +10,15 @@ not compete with a thread pool for the CPU.
 
 from __future__ import annotations
 
-import hashlib
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
+from .digest import file_sha256
 from .errors import UserError
 from .model_meta import ModelMetadata, read_metadata
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def session_options() -> ort.SessionOptions:
@@ -42,14 +34,15 @@ def session_options() -> ort.SessionOptions:
 class OnnxPredictor:
     """ê(t+τ) from the tapped feature vector, in rad."""
 
-    def __init__(self, model_path: str | Path, metadata: ModelMetadata):
+    def __init__(self, model_path: str | Path, metadata: ModelMetadata, sha256: str | None = None):
+        """`sha256`: the file's digest when the caller has just computed it (config validation)."""
         path = Path(model_path)
         where = str(path)
         if not path.is_file():
             raise UserError(f"{where}: model file not found")
         self.path = path
         self.metadata = metadata
-        self.sha256 = file_sha256(path)
+        self.sha256 = sha256 or file_sha256(path)
         self.model_id = f"{metadata.network}-{self.sha256[:12]}"
         try:
             self._session = ort.InferenceSession(str(path), sess_options=session_options(),

@@ -88,7 +88,8 @@ def plot_delay(report: dict, path: Path) -> None:
 
 
 def run_delay(args: argparse.Namespace) -> int:
-    from .table import AlignedTable, file_sha256
+    from ..digest import file_sha256
+    from .table import AlignedTable
 
     table = AlignedTable.load_npz(args.dataset)
     report = delay_report(table, args.step, args.max_shift, args.threshold)
@@ -143,8 +144,9 @@ def plot_pca(unscaled, standardised, path: Path) -> None:
 
 
 def run_pca(args: argparse.Namespace) -> int:
+    from ..digest import file_sha256
     from .pca import contribution_rates, markdown_table
-    from .table import AlignedTable, file_sha256
+    from .table import AlignedTable
 
     table = AlignedTable.load_npz(args.dataset)
     matrix, features = pca_matrix(table)

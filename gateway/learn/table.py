@@ -21,7 +21,6 @@ Table I's candidate features and where they come from (SI):
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,12 +90,6 @@ class AlignedTable:
                    info=meta.get("info", {}))
 
 
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def align(log: DecodedLog, period_s: float = DEFAULT_PERIOD_S,

@@ -109,7 +109,7 @@ def datasets_sha256(paths: list[str]) -> str:
     """One hash for the training data: sha256 of the files' sha256s in order (one file: its own hash)."""
     import hashlib
 
-    from .table import file_sha256
+    from ..digest import file_sha256
 
     hashes = [file_sha256(p) for p in paths]
     return hashes[0] if len(hashes) == 1 else hashlib.sha256("".join(hashes).encode()).hexdigest()
