@@ -29,15 +29,6 @@ from collections import deque
 ACCELERATION_WINDOW_S = 0.2
 
 
-def ramp(x: float, low: float, high: float) -> float:
-    """0 at or below `low`, 1 at or above `high`, linear between (NaN → 0: no correction)."""
-    if not x > low:
-        return 0.0
-    if x >= high:
-        return 1.0
-    return (x - low) / (high - low)
-
-
 def _increasing(points: tuple[float, ...] | None, counts: tuple[int, ...], what: str) -> tuple[float, ...] | None:
     if points is None:
         return None
@@ -91,25 +82,12 @@ class GainSchedule:
         self.accel_m_s2 = _increasing(accel_m_s2, (2,), "gain_schedule_accel_m_s2")
         self.active = self.speed_m_s is not None or self.accel_m_s2 is not None
 
-    def speed_factor(self, speed: float) -> float:
-        points = self.speed_m_s
-        if points is None:
-            return 1.0
-        factor = ramp(speed, points[0], points[1])
-        if len(points) == 4:
-            factor = min(factor, 1.0 - ramp(speed, points[2], points[3]))
-        return factor
-
-    def accel_factor(self, accel: float) -> float:
-        points = self.accel_m_s2
-        if points is None:
-            return 1.0
-        if math.isnan(accel):
-            return 0.0
-        return 1.0 - ramp(abs(accel), points[0], points[1])
-
     def factor(self, speed: float, accel: float) -> float:
-        """min(speed_factor, accel_factor), in one pass: it runs every cycle."""
+        """min(speed ramp(s), 1 − ramp(|dv/dt|)), in one pass: it runs every cycle.
+
+        Each ramp is 0 at or below its low end, 1 at or above its high end, linear between; a NaN
+        speed or dv/dt gives 0 (no correction).
+        """
         f = 1.0
         p = self.speed_m_s
         if p is not None:

@@ -6,13 +6,34 @@ import math
 
 import pytest
 
-from gateway.schedule import ACCELERATION_WINDOW_S, AccelerationEstimate, GainSchedule, ramp
+from gateway.schedule import ACCELERATION_WINDOW_S, AccelerationEstimate, GainSchedule
+
+
+def ramp(x: float, low: float, high: float) -> float:
+    """The reference ramp: 0 at or below `low`, 1 at or above `high`, linear between, NaN → 0."""
+    if not x > low:
+        return 0.0
+    return 1.0 if x >= high else (x - low) / (high - low)
+
+
+def two_ramps(schedule: GainSchedule, speed: float, accel: float) -> float:
+    """The schedule written the slow, obvious way (speed ramp(s), then the |dv/dt| ramp)."""
+    f = 1.0
+    if schedule.speed_m_s is not None:
+        p = schedule.speed_m_s
+        f = ramp(speed, p[0], p[1])
+        if len(p) == 4:
+            f = min(f, 1.0 - ramp(speed, p[2], p[3]))
+    if schedule.accel_m_s2 is not None:
+        q = schedule.accel_m_s2
+        f = min(f, 0.0 if math.isnan(accel) else 1.0 - ramp(abs(accel), q[0], q[1]))
+    return f
 
 
 @pytest.mark.parametrize(("x", "value"), [(0.0, 0.0), (1.0, 0.0), (1.5, 0.5), (2.0, 1.0), (9.0, 1.0),
                                           (math.nan, 0.0)])
 def test_ramp(x, value):
-    assert ramp(x, 1.0, 2.0) == pytest.approx(value)
+    assert GainSchedule(speed_m_s=(1.0, 2.0)).factor(x, 0.0) == pytest.approx(value)
 
 
 def test_acceleration_is_the_slope_of_the_speed_over_the_window():
@@ -83,7 +104,7 @@ def test_the_one_pass_factor_equals_the_two_ramps():
     schedule = GainSchedule(speed_m_s=(4.0, 8.0, 12.0, 14.0), accel_m_s2=(0.5, 1.5))
     for speed in (-1.0, 0.0, 4.0, 5.0, 8.0, 10.0, 12.0, 13.0, 14.0, 20.0, math.nan):
         for accel in (-3.0, -1.5, -1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 1.49, 1.5, 4.0, math.nan):
-            expected = min(schedule.speed_factor(speed), schedule.accel_factor(accel))
+            expected = two_ramps(schedule, speed, accel)
             assert schedule.factor(speed, accel) == pytest.approx(expected, abs=1e-12), (speed, accel)
     two = GainSchedule(speed_m_s=(4.0, 8.0))
     assert [two.factor(v, math.nan) for v in (3.0, 6.0, 9.0)] == pytest.approx([0.0, 0.5, 1.0])
