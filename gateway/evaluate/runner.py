@@ -47,6 +47,8 @@ class Variant:
     kp: float | None = None              # gains override the config's (None = keep)
     ki: float | None = None
     kd: float | None = None
+    # other compensator fields to override, e.g. (("gain_schedule_accel_m_s2", (0.5, 1.5)),)
+    compensator_overrides: tuple[tuple[str, object], ...] = ()
 
 
 class RecordCollector:
@@ -80,7 +82,8 @@ def variant_config(base: GatewayConfig, variant: Variant) -> GatewayConfig:
     comp = replace(comp, enabled=True,
                    kp=comp.kp if variant.kp is None else variant.kp,
                    ki=comp.ki if variant.ki is None else variant.ki,
-                   kd=comp.kd if variant.kd is None else variant.kd)
+                   kd=comp.kd if variant.kd is None else variant.kd,
+                   **dict(variant.compensator_overrides))
     return replace(base, model=model, compensator=comp)
 
 

@@ -80,40 +80,19 @@ def tune_gains(config_path: Path, base: GatewayConfig, k: float, seeds, jobs, pr
     return {"lookahead_gain_s": k, "seeds": list(seeds), "grid": results, "chosen": results[0]}
 
 
-def _schedule_job(args):
-    case, overrides, config_path, model_path = args
-    from dataclasses import replace
-
-    from ..config import load_config
-    from .runner import run_variant
-
-    base = load_config(config_path, validate_model=False)
-    if overrides is None:
-        return case, None, run_variant(case, Variant(ORIGINAL), config_path, base=base).metrics
-    base = replace(base, compensator=replace(base.compensator, **dict(overrides)))
-    return case, overrides, run_variant(case, Variant("tdnn", model_path), config_path, base=base).metrics
-
-
 def _run_schedules(cases, candidates, config_path: Path, model_path, jobs, progress, desc) -> dict:
     """{candidate: {(scenario, km/h, tau, dynamics): (original max e, compensated max e) per seed}}."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    from .campaign import _progress
-
-    tasks = [(c, cand, config_path, model_path) for c in cases for cand in (None, *candidates)]
-    bar = _progress(len(tasks), desc, progress)
-    with ProcessPoolExecutor(max_workers=jobs or 2) as pool:
-        results = []
-        for out in pool.map(_schedule_job, tasks, chunksize=2):
-            results.append(out)
-            bar.update(1)
-    bar.close()
-    original = {c: m for c, cand, m in results if cand is None}
+    variants = [Variant(ORIGINAL)] + [Variant(f"schedule {i}", model_path, compensator_overrides=cand)
+                                      for i, cand in enumerate(candidates)]
+    outs = run_campaign(cases, variants, config_path, jobs=jobs or 2, progress=progress, desc=desc)
+    original = {o.case: o.metrics for o in outs if o.variant == ORIGINAL}
+    by_name = {v.name: cand for v, cand in zip(variants[1:], candidates, strict=True)}
     table: dict = {cand: {} for cand in candidates}
-    for c, cand, m in results:
-        if cand is not None:
-            key = (c.scenario, c.speed_kmh, c.delay_s, c.dynamics)
-            table[cand].setdefault(key, []).append((original[c].max_abs_lateral_error_m, m.max_abs_lateral_error_m))
+    for o in outs:
+        if o.variant != ORIGINAL:
+            key = (o.case.scenario, o.case.speed_kmh, o.case.delay_s, o.case.dynamics)
+            table[by_name[o.variant]].setdefault(key, []).append(
+                (original[o.case].max_abs_lateral_error_m, o.metrics.max_abs_lateral_error_m))
     return table
 
 
