@@ -136,6 +136,7 @@ class Section:
             raise UserError(f"{file}: {dotted or 'top level'}: expected a mapping, got {kind(data)}")
         self.data = data
         self.seen: set[str] = set()
+        self.asked: dict[str, None] = {}   # every key the reader knows, in its order, for the error
 
     def key(self, name: str) -> str:
         return f"{self.dotted}.{name}" if self.dotted else name
@@ -144,9 +145,11 @@ class Section:
         return UserError(f"{self.file}: {self.key(name)}: {message}")
 
     def has(self, name: str) -> bool:
+        self.asked[name] = None
         return name in self.data
 
     def raw(self, name: str) -> Any:
+        self.asked[name] = None
         self.seen.add(name)
         if name not in self.data:
             raise UserError(f"{self.file}: {self.key(name)}: required key missing")
@@ -191,7 +194,8 @@ class Section:
         """Every key must have been read (or be an allowed extra): unknown keys are errors."""
         for name in self.data:
             if name not in self.seen and name not in allowed_extra:
-                raise UserError(f"{self.file}: {self.key(str(name)[:MAX_SHOWN_CHARS])}: unknown key")
+                known = f" (known: {', '.join(self.asked)})" if self.asked else ""
+                raise UserError(f"{self.file}: {self.key(str(name)[:MAX_SHOWN_CHARS])}: unknown key{known}")
 
 
 def kind(value: Any) -> str:
