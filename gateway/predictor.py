@@ -10,6 +10,9 @@ not compete with a thread pool for the CPU.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import stat
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -17,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from .digest import file_sha256
 from .errors import UserError
 from .model_meta import METADATA_KEY, ModelMetadata
 
@@ -42,27 +44,59 @@ class CheckedModel:
     session: ort.InferenceSession
 
 
+# A control-path TDNN is tens of kB (the default is 32 kB; the largest sweep network well under 1 MB)
+# and one CPU thread must run it in a fraction of a 10 ms cycle, so no usable model comes near this.
+# The cap bounds what a wrong model.path (a log, a dataset, /dev/zero) costs a start or a reload: the
+# file is read into memory once, whole, and both the hash and the session come from those bytes.
+MAX_MODEL_BYTES = 16 * 1024 * 1024
+
+
+def read_model_bytes(path: Path, where: str) -> bytes:
+    """The model file's bytes, read once through one open handle: at most MAX_MODEL_BYTES, a regular file.
+
+    Why one read: the sha256 check and the onnxruntime session must see the same bytes. Hashing the
+    file and then letting onnxruntime open it again by path would run whatever was swapped in between.
+    """
+    try:
+        # O_NONBLOCK: a FIFO at model.path must not block the open until some writer appears.
+        with os.fdopen(os.open(path, os.O_RDONLY | os.O_NONBLOCK), "rb") as handle:
+            if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
+                raise UserError(f"{where}: {path} is not a regular file")
+            raw = handle.read(MAX_MODEL_BYTES + 1)   # never more: the path may be a huge or endless file
+    except FileNotFoundError:
+        raise UserError(f"{where}: model file not found: {path}") from None
+    except IsADirectoryError:   # os.fdopen refuses a directory before fstat could
+        raise UserError(f"{where}: {path} is not a regular file") from None
+    except OSError as exc:
+        raise UserError(f"{where}: cannot read model file {path}: {exc.strerror}") from None
+    if len(raw) > MAX_MODEL_BYTES:
+        raise UserError(f"{where}: {path} is larger than {MAX_MODEL_BYTES} bytes; not a gateway model")
+    return raw
+
+
 def open_model(model_path: str | Path, *, metadata: ModelMetadata | None = None,
                pinned_sha256: str | None = None, config_file: Path | None = None) -> CheckedModel:
     """Open the ONNX file once, the way the gateway runs it, and check it against its metadata.
 
     The one place the graph is checked (config validation, `check`, start and reload all come here):
-    file present, sha256 as pinned, loadable, metadata present (read from the file unless the caller
-    gives it), one float input [N, taps·features], the named output, and one sample gives (1, 1).
+    file present and at most MAX_MODEL_BYTES, sha256 as pinned, loadable, metadata present (read from
+    the file unless the caller gives it), one float input [N, taps·features], the named output, and
+    one sample gives (1, 1). The file is read once: the hash, the metadata and the session all come
+    from those bytes (a model with external data files cannot load that way, and is refused).
     """
     path = Path(model_path)
-    if not path.is_file():
-        where = f"{config_file}: model.path" if config_file else str(path)
-        raise UserError(f"{where}: model file not found: {path}")
-    actual = file_sha256(path)
+    where = f"{config_file}: model.path" if config_file else str(path)
+    raw = read_model_bytes(path, where)
+    actual = hashlib.sha256(raw).hexdigest()
     if pinned_sha256 is not None and actual != pinned_sha256:
         raise UserError(f"{path}: sha256 mismatch: file has {actual}, model.sha256 in "
                         f"{config_file or 'the config'} pins {pinned_sha256}")
     try:
-        session = ort.InferenceSession(str(path), sess_options=session_options(),
+        session = ort.InferenceSession(raw, sess_options=session_options(),
                                        providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types for a corrupt file
         raise UserError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0]})") from None
+    del raw                    # the session holds its own copy of the graph
     if metadata is None:
         props = session.get_modelmeta().custom_metadata_map
         if METADATA_KEY not in props:
@@ -112,9 +146,11 @@ class OnnxPredictor:
         if session is None:
             checked = open_model(path, metadata=metadata)
             session, sha256 = checked.session, checked.sha256
+        elif sha256 is None:   # hashing the path now could name a file other than the session's
+            raise ValueError("OnnxPredictor: a session from open_model comes with that file's sha256")
         self.path = path
         self.metadata = metadata
-        self.sha256 = sha256 or file_sha256(path)
+        self.sha256 = sha256
         self.model_id = f"{metadata.network}-{self.sha256[:12]}"
         self._session = session
         where = str(path)

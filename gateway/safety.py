@@ -285,9 +285,6 @@ class OutputLimiter:
         self.u1_prev = 0.0
         self.t_prev = now
 
-    def effective_speed(self, speed: float) -> float:
-        return abs(speed) + self.speed_margin_m_s
-
     def bounds(self, u2: float, speed: float) -> tuple[float, float]:
         """(largest |u| allowed in rad, largest |du1/dt| in rad/s) for this u2 at this speed (m/s).
 

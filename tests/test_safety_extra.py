@@ -20,11 +20,6 @@ def limiter(**kw) -> safety.OutputLimiter:
                          steer_ratio=kw.get("steer_ratio", 14.8))
 
 
-def test_effective_speed_adds_the_margin_to_the_magnitude() -> None:
-    assert limiter().effective_speed(-3.0) == 3.0 + safety.SPEED_MARGIN_M_S
-    assert limiter().effective_speed(0.0) == safety.SPEED_MARGIN_M_S
-
-
 def test_construction_errors_say_exactly_what_is_wrong() -> None:
     with pytest.raises(ValueError, match="^input_min and input_max differ in length$"):
         safety.InputRangeCheck([0.0], [1.0, 2.0])
