@@ -32,9 +32,14 @@ and ≤ 0 at k = 0.6 s, where compensation makes corner cutting worse (docs/adap
 *smoother* while the path error grows), so the adapter stays out (g = 0, reason `calm`) unless the
 baseline at g = 0 shows a delay-made oscillation: the planner's command swinging at least
 `osc_try_per_min` times a minute (extrema with `SWING_HYSTERESIS_RAD`). Then g rises by `step`
-per window while no harm shows (swings or the command's RMS rate more than the tolerances above
-the baseline), and falls back to 0 if, after `CONFIRM_WINDOWS` windows at g ≥ 0.5, the swings
-have not dropped by `OSC_HELP_SHARE` (the correction did not remove the oscillation).
+per window up to 1, and falls back to 0 if, pooled over `CONFIRM_WINDOWS` windows at g ≥ `JUDGE_GAIN`
+(and over every such window after them), the swings rose by `OSC_HARM_SHARE` or the command's RMS
+rate by `RATE_HARM_SHARE` (one window at g ≥ 0.5 with twice the baseline's rate ends it at once;
+the stability guard catches a loop that oscillates within seconds). Whether the correction *helps*
+is not judged without the lateral error: measured, the swing count of stretches of road minutes apart
+(or of interleaved 5 s blocks at g = 0 and 1) differs more by road than by g, so a "the oscillation
+went away" rule sent g to 1 or 0 by where the windows fell. What is judged is the try (a baseline
+that oscillates, pooled over a minute) and harm (pooled over 90 s at full gain).
 
 The stability guard (gateway/guard.py) latching `unstable` cuts g by `UNSTABLE_BACKOFF` at once.
 
@@ -74,10 +79,18 @@ DEFAULT_TAU_S = 0.2
 
 # ---- the rules -------------------------------------------------------------------------------------------
 POOL_DECAY = 0.5               # weight of the older windows in the pooled estimate, per window
-BASELINE_WINDOWS = 2           # without lateral error: windows at g = 0 before deciding (pooled)
-OSC_HELP_SHARE = 0.2           # ... the swings at g ≥ 0.5 must fall 20 % below the baseline (pooled)
-RATE_HARM_SHARE = 0.25         # ... and the command's RMS rate not rise 25 % above it (over-correction: 1.2–15×)
-CONFIRM_WINDOWS = 1            # windows at g ≥ 0.5 after which the swings must have fallen (Stanley: a busy u2 the correction does not calm)
+# Without lateral error every judgement is pooled over several windows: on the warm-up road the u2
+# swing count of ONE 15 s window ranges 4-44 a minute at one g (measured, MKZ, k = 0.35 s, seeds 1-2),
+# while the delay's share of it that the correction removes is 20-40 %. Judged on one window, g went
+# to 1 or to 0 by where the window fell on the road (evaluation seeds: g 0.40 on average). Pooled over
+# the whole 130 s warm-up the swings separate (tuning seeds 101-103): k = 0.30/0.35 s 30-37 a minute
+# at g = 0, 18-24 at g = 1 (−22…−42 %); k = 0.45 s 21-23 at g = 0; k = 0.6 s 13-16.
+BASELINE_WINDOWS = 4           # without lateral error: windows at g = 0 before deciding (pooled, 60 s)
+JUDGE_GAIN = 0.75              # ... the correction is judged on windows at g ≥ this (the full step)
+CONFIRM_WINDOWS = 6            # ... pooled over this many of them before the first judgement
+OSC_HARM_SHARE = 0.10          # ... where the swings may not be more than 10 % above the baseline (pooled)
+RATE_HARM_SHARE = 0.25         # ... and the command's RMS rate not 25 % above it (over-correction: 1.2–15×)
+RATE_HARM_AT_ONCE = 1.0        # any one window at g ≥ 0.5 with the command's RMS rate 2× the baseline: g to 0 at once
 UNSTABLE_BACKOFF = 0.25        # the guard latched: g to a quarter
 G_MIN = 0.05                   # below this g is 0 (a 5 % share corrects nothing measurable)
 # With the lateral error: g leaves 0 only when the pooled estimate g* reaches G_START, and falls back
@@ -334,7 +347,7 @@ class GainAdaptation:
             b["osc_per_min"] = 60.0 * self._base_swings / b["duration_s"]
             b["u2_rate_rms"] = math.sqrt(self._base_rate_sq / self._base_n)
             self._base_windows += 1
-        elif g_w >= 0.5:
+        elif g_w >= JUDGE_GAIN:
             self._on_swings += w.swings
             self._on_rate_sq += w.rate_sq
             self._on_n += w.n
@@ -357,16 +370,21 @@ class GainAdaptation:
             self.gain = 0.0
             return
         self.phase = OSCILLATION
+        if g_w >= 0.5 and rate > (1.0 + RATE_HARM_AT_ONCE) * b["u2_rate_rms"]:
+            self._osc_fail("oscillation: the command got much busier, g to 0")
+            return
         if self._confirm >= CONFIRM_WINDOWS:
             on_osc = 60.0 * self._on_swings / self._on_time
             on_rate = math.sqrt(self._on_rate_sq / self._on_n)
             if on_rate > (1.0 + RATE_HARM_SHARE) * b["u2_rate_rms"]:
                 self._osc_fail("oscillation: the command got busier, g to 0")
                 return
-            if on_osc > (1.0 - OSC_HELP_SHARE) * base_osc:
-                self._osc_fail("oscillation: not removed, g to 0")
+            if on_osc > (1.0 + OSC_HARM_SHARE) * base_osc:
+                self._osc_fail("oscillation: grew, g to 0")
                 return
-            self.reason = "oscillation: removed"
+            self.reason = "oscillation: no harm seen"
+        elif self._confirm:
+            self.reason = f"oscillation: judging ({self._confirm} of {CONFIRM_WINDOWS} windows)"
         g = self.gain
         self.gain = min(1.0, g + self.settings.step)
         if self.gain != g:

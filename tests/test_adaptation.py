@@ -108,33 +108,57 @@ def test_ineligible_cycles_and_low_speed_do_not_count():
     assert adapt.windows == 0 and adapt.gain == 0.0
 
 
-def _oscillating(adapt: GainAdaptation, seconds: float, t0: float, swing_hz: float) -> None:
-    """No lateral error; u2 swings ±20° at swing_hz (0 = calm)."""
+def _oscillating(adapt: GainAdaptation, seconds: float, t0: float, swing_hz: float,
+                 amplitude_deg: float = 20.0) -> None:
+    """No lateral error; u2 swings ±amplitude_deg at swing_hz (0 = calm)."""
     for k in range(int(seconds / T)):
         t = t0 + k * T
-        u2 = math.radians(20.0) * math.sin(2 * math.pi * swing_hz * t) if swing_hz else 0.0
+        u2 = math.radians(amplitude_deg) * math.sin(2 * math.pi * swing_hz * t) if swing_hz else 0.0
         adapt.update(t, u2, 0.01, 0.0, V, math.nan, True)
 
 
 def test_without_lateral_error_a_calm_baseline_stays_out():
     adapt = GainAdaptation()
-    _oscillating(adapt, 60.0, 0.0, 0.1)        # 12 swings a minute: calm
+    _oscillating(adapt, 61.0, 0.0, 0.1)        # 12 swings a minute: calm
     assert adapt.phase == CALM and adapt.gain == 0.0
 
 
-def test_without_lateral_error_an_oscillating_baseline_is_tried_and_kept_when_removed():
+def test_without_lateral_error_an_oscillating_baseline_is_tried_and_kept_without_harm():
     adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
-    _oscillating(adapt, 30.5, 0.0, 0.5)        # 60 swings a minute at g = 0
+    _oscillating(adapt, 60.5, 0.0, 0.5)        # 60 swings a minute at g = 0, four windows pooled
     assert adapt.phase == OSCILLATION and adapt.gain == 0.5
-    _oscillating(adapt, 60.0, 30.5, 0.1)       # the correction removed the oscillation
-    assert adapt.gain == 1.0 and adapt.reason == "oscillation: removed"
+    _oscillating(adapt, 15.0, 60.5, 0.1)       # one window at g = 0.5: not judged, g up
+    assert adapt.gain == 1.0 and adapt.reason == "oscillation: g up"
+    _oscillating(adapt, 91.0, 75.5, 0.1)       # six windows at g = 1 without harm
+    assert adapt.gain == 1.0 and adapt.reason == "oscillation: no harm seen"
 
 
 def test_without_lateral_error_an_oscillation_that_stays_sends_g_back_to_zero():
     adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
-    _oscillating(adapt, 30.5, 0.0, 0.5)
-    _oscillating(adapt, 90.0, 30.5, 0.5)       # still oscillating at g ≥ 0.5
-    assert adapt.gain == 0.0 and "not removed" in adapt.reason and adapt.harms == 1
+    _oscillating(adapt, 60.5, 0.0, 0.3)        # 36 swings a minute at g = 0
+    _oscillating(adapt, 106.0, 60.5, 0.4, 15.0)  # 48 a minute at g = 0.5 and 1, same RMS rate: it grew
+    assert adapt.gain == 0.0 and "grew" in adapt.reason and adapt.harms == 1
+
+
+def test_without_lateral_error_the_judgement_is_pooled_not_one_lucky_window():
+    # One busy stretch of road at g = 1 looks like grown swings on its own; pooled with the windows
+    # around it, the swings are the baseline's and g stays.
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    _oscillating(adapt, 60.5, 0.0, 0.5)
+    _oscillating(adapt, 15.0, 60.5, 0.5)       # g = 0.5
+    assert adapt.gain == 1.0
+    _oscillating(adapt, 15.0, 75.5, 0.7, 14.0)  # g = 1, a busier window (84 a minute): not judged alone
+    assert adapt.gain == 1.0 and adapt.reason == "oscillation: judging (1 of 6 windows)"
+    _oscillating(adapt, 76.0, 90.5, 0.45, 20.0)  # five more (54 a minute): pooled 59 against 60
+    assert adapt.gain == 1.0 and adapt.reason == "oscillation: no harm seen"
+
+
+def test_without_lateral_error_a_much_busier_command_ends_the_try_at_once():
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    _oscillating(adapt, 60.5, 0.0, 0.3)        # 36 swings a minute
+    assert adapt.gain == 0.5
+    _oscillating(adapt, 15.0, 60.5, 1.0)       # one window at g = 0.5 with 3.3× the command's rate
+    assert adapt.gain == 0.0 and "much busier" in adapt.reason
 
 
 def test_guard_trip_cuts_g_at_once():

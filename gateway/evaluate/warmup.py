@@ -41,7 +41,7 @@ MAX_WARMUP_S = 300.0
 WARMUP_ROAD_SEED = 41
 # Its length in time (the generator's target; the drive ends at the road's end, at most 2× this,
 # which MAX_WARMUP_S caps).
-WARMUP_DURATION_S = 120.0
+WARMUP_DURATION_S = 260.0
 # The warm-up's noise seed is the evaluation seed plus this, so it never equals an evaluation seed.
 WARMUP_SEED_OFFSET = 1000
 # Parked between two drives: longer than any staleness limit, so the gateway sees a fresh start of
