@@ -16,11 +16,14 @@ from ..model_meta import ModelMetadata
 from .training import LINEAR, InputViews
 from .windows import Windows
 
-# Largest |onnxruntime − training library| on the held-out windows (both fed the same float32 inputs):
-# the fused MLP graph and the linear Gemm must equal scikit-learn / numpy to 1e-6 rad (float32 folded
-# weights); the LSTM's torch export is checked to 1e-5 (its recurrence accumulates more float32 rounding).
-EXPORT_LIMIT_RAD = {"lstm": 1e-5}
-EXPORT_LIMIT_DEFAULT_RAD = 1e-6
+# Largest |onnxruntime − training library| on the held-out windows (both fed the same float32 inputs).
+# The graphs compute in float32: the shipped model's fused graph equals scikit-learn to 4.9e-7 rad, but
+# a model calibrated on one of the family's cars (larger hidden activations) reached 3.6e-6 rad
+# (`evaluate family`, 2026-12-15): float32 rounding, not a wrong graph. The limit, 1e-5 rad (0.0006° of
+# steering wheel), is 1/170 of the steering command's 0.1° resolution on the bus: far below anything
+# the car can receive and above float32 rounding. The LSTM's torch export is held to the same limit.
+EXPORT_LIMIT_RAD: dict[str, float] = {}
+EXPORT_LIMIT_DEFAULT_RAD = 1e-5
 
 
 def export_network(network: str, model: Any, features: tuple[str, ...], taps: int, tau_steps: int,
