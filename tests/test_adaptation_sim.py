@@ -108,10 +108,10 @@ def test_the_guard_drops_an_over_correcting_gateway_to_pass_through_and_sends_u2
 
 def test_adaptation_learns_full_gain_where_the_delay_makes_the_planner_oscillate():
     # The paper's case (lightly damped pure pursuit, DLC at 30 km/h, τ = 0.2 s), no lateral-error role:
-    # the baseline oscillates (two 15 s windows at g = 0), the correction removes it, g rises by 0.5
-    # a window: at 1 from the fourth drive on.
+    # the baseline oscillates (four 15 s windows at g = 0, pooled), g rises by 0.5 a window: at 1
+    # within the fifth drive (a DLC is about 20 s of eligible driving), kept while no harm shows.
     case = Case(scenario="dlc", speed_kmh=30.0, delay_s=0.2, seed=SEED, lookahead_gain_s=0.3)
-    wiring, result, records = _drives(case, 4)
+    wiring, result, records = _drives(case, 6)
     sup = wiring.core.supervisor
     assert sup.gain == 1.0 and sup.reason.startswith("oscillation")
     assert records[0]["g"] == 1.0 and records[-1]["g"] == 1.0
@@ -125,7 +125,7 @@ def test_adaptation_stays_out_where_the_planner_is_calm_and_sends_u2():
     # A well-damped planner (k = 0.6 s: compensation makes its corner cutting worse) and no
     # lateral-error role: nothing the gateway sees says the correction helps, so g stays 0.
     case = Case(scenario="dlc", speed_kmh=30.0, delay_s=0.2, seed=SEED, lookahead_gain_s=0.6)
-    wiring, result, records = _drives(case, 2)
+    wiring, result, records = _drives(case, 4)    # the baseline's four windows, then the decision
     assert wiring.core.supervisor.gain == 0.0
     assert {r["g"] for r in records} == {0.0}
     assert all(r["u"] == r["u2"] for r in records if r["u2"] is not None)
