@@ -107,6 +107,9 @@ class OutputChecker:
         self._last: tuple[float, float] | None = None   # (time, u1) of the last frame passed
         self._latched_until = -math.inf
         self._last_count: int | None = None
+        # (payload, raw signals) of the planner frame audit_counter read last: check() of the same
+        # payload reuses that decode (the frame is read once per command, not twice)
+        self._audited: tuple[bytes | None, dict[str, int]] = (None, {})
 
     # --------------------------------------------------------------------------------- auditing
 
@@ -116,7 +119,10 @@ class OutputChecker:
             return
         name, modulo = self._counter
         try:
-            count = int(_raw(self._in, planner_data)[name])
+            data = bytes(planner_data)
+            raw = _raw(self._in, data)
+            self._audited = (data, raw)
+            count = int(raw[name])
         except Exception:   # an unreadable frame has no counter to audit (the codec counts it)
             return
         last = self._last_count
@@ -166,7 +172,10 @@ class OutputChecker:
         if planner_seq <= self._last_seq:
             return "duplicate"
         try:
-            p = _raw(self._in, planner_data)
+            planner = bytes(planner_data)
+            audited, p = self._audited
+            if planner != audited:
+                p = _raw(self._in, planner)
             o = _raw(self._out, out_data)
         except Exception:   # cantools' DecodeError and bitstruct's errors: a frame we cannot read
             return "signals"

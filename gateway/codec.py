@@ -15,13 +15,14 @@ u is strict: outside the DBC range of the command signal (or outside what its bi
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from types import MappingProxyType
 from typing import NamedTuple, cast
 
 import cantools
-from cantools.database.utils import create_encode_decode_formats, encode_data
+from cantools.database.utils import create_encode_decode_formats, decode_data, encode_data
 
 from .errors import UserError
 from .roles import COMMAND_ROLES, check_command_copy, require_roles, resolve_role
@@ -87,6 +88,25 @@ def fit_payload(data: bytes, length: int, needed: int) -> bytes | None:
     return data[:length] if size > length else data + bytes(length - size)
 
 
+def _direct_decoder(message, names: Iterable[str]) -> Callable[[bytes], dict[str, float]]:
+    """`message.decode(data, decode_choices=False)` restricted to the signals `names`, for a payload of exactly
+    the message's length: cantools' own `decode_data` with formats built once (what `Message.decode`
+    does for a plain message after three wrapper calls, about 1 µs of the 4 µs). A multiplexed or
+    container message keeps the full `Message.decode` (its layout depends on the payload)."""
+    if message.is_multiplexed() or message.is_container:
+        return partial(message.decode, decode_choices=False)
+    wanted = set(names)
+    signals = [s for s in message.signals if s.name in wanted]   # in the message's order, as cantools builds
+    length = message.length
+    formats = create_encode_decode_formats(signals, length)
+
+    def decode(data: bytes) -> dict[str, float]:
+        # (data, expected_length, signals, formats, decode_choices, scaling, allow_truncated, allow_excess)
+        return decode_data(data, length, signals, formats, False, True, False, True)  # type: ignore[return-value]
+
+    return decode
+
+
 def _signal_range(signal, declared: bool = True) -> _Range:
     """Physical range a signal can carry: its raw integer range, clipped to its DBC min/max when
     `declared` (the command signal, whose value the gateway makes); the copied signals are the
@@ -125,7 +145,7 @@ class RoleCodec:
         self.command_in_id: int = self._in_message.frame_id
         self.command_out_id: int = self._out_message.frame_id
         self._in_length = self._in_message.length
-        self._decode_in = self._in_message.decode       # bound once: (data, decode_choices)
+        self._decode_in = _direct_decoder(self._in_message, (s.name for s in self._in_message.signals))
         self._out_length = self._out_message.length
         self._encode_out = self._out_message.encode     # (data, scaling, padding, strict)
 
@@ -141,8 +161,9 @@ class RoleCodec:
         # A valid planner value past the DBC's declared range (SVEL raw 255 = 510 deg/s against the
         # DBC's 500) is copied as sent: the gateway does not judge the planner's other signals, and
         # refusing them would drop a valid command (the ECU decides what it accepts).
-        self._copy_ranges: tuple[_Range, ...] = tuple(
-            _signal_range(s, declared=False) for s in self._out_message.signals if s.name != self._out_signal)
+        self._copy_ranges: tuple[tuple[str, float, float], ...] = tuple(
+            (r.name, r.low, r.high) for r in (_signal_range(s, declared=False)
+                                              for s in self._out_message.signals if s.name != self._out_signal))
         out_range = _signal_range(self._out_message.get_signal_by_name(self._out_signal))
         # The role signal's range in SI (rad), for the strict check on u.
         self._u_low = out_range.low * self._out_factor
@@ -173,7 +194,13 @@ class RoleCodec:
                 continue
             reports.setdefault(message.frame_id, []).append((role, signal_name, factor))
             messages[message.frame_id] = message
-        self._reports = {fid: (messages[fid], tuple(entries)) for fid, entries in reports.items()}
+        self._reports = {fid: (messages[fid], tuple(entries), messages[fid].length)
+                         for fid, entries in reports.items()}
+        # Per report frame, cantools' decode of only the signals that carry a role (the others are
+        # never read): the same bits through the same conversions, without scaling the rest.
+        self._report_decoders = {
+            fid: _direct_decoder(messages[fid], {signal for _, signal, _ in entries})
+            for fid, entries in reports.items()}
         self._report_needed = {fid: used_length(message) for fid, message in messages.items()}
         # Roles (e.g. desired_yaw_rate) that the planner sends inside its command frame.
         self._command_roles: tuple[tuple[str, str, float], ...] = tuple(
@@ -188,16 +215,16 @@ class RoleCodec:
         entry = self._reports.get(frame_id)
         if entry is None:
             raise FrameError("unknown_id", frame_id, "carries no configured role")
-        message, roles = entry
-        payload = bytes(data)
-        if len(payload) != message.length:
+        message, roles, length = entry
+        payload = data if type(data) is bytes else bytes(data)
+        if len(payload) != length:
             fitted = fit_payload(payload, message.length, self._report_needed[frame_id])
             if fitted is None:
                 raise FrameError("dlc", frame_id, f"{message.name} has {len(payload)} bytes, its signals use "
                                                   f"{self._report_needed[frame_id]}")
             payload = fitted
         try:
-            values = cast("dict[str, float]", message.decode(payload, decode_choices=False))
+            values = self._report_decoders[frame_id](payload)
         except Exception as exc:  # cantools raises DecodeError and bitstruct errors
             raise FrameError("decode", frame_id, f"{message.name}: {exc}") from None
         return {role: float(values[signal]) * factor for role, signal, factor in roles}
@@ -213,7 +240,7 @@ class RoleCodec:
         if type(data) is not bytes:
             data = bytes(data)
         try:
-            values = cast("dict[str, float]", self._decode_in(data, False))
+            values = self._decode_in(data)
         except Exception as exc:
             raise FrameError("decode", self.command_in_id, f"{self._in_message.name}: {exc}") from None
         enable = self._enable_signal
@@ -234,15 +261,16 @@ class RoleCodec:
                              f"{self._out_message.name}.{self._out_signal} = {u:.6g} rad is outside "
                              f"[{self._u_low:.6g}, {self._u_high:.6g}] rad")
         signals = command.signals
-        out = signals if self._splice and command.data else (
+        splice = self._splice and command.data
+        out = signals if splice else (
             dict(signals) if self._same_message else {name: signals[name] for name in self._copy_names})
-        for rng in self._copy_ranges:
-            value = out[rng.name]
-            if not (rng.low <= value <= rng.high):
+        for name, low, high in self._copy_ranges:
+            value = out[name]
+            if not (low <= value <= high):
                 raise FrameError("range", self.command_out_id,
-                                 f"{self._out_message.name}.{rng.name} = {value!r} is outside "
-                                 f"[{rng.low:g}, {rng.high:g}]")
-        if self._splice and command.data:
+                                 f"{self._out_message.name}.{name} = {value!r} is outside "
+                                 f"[{low:g}, {high:g}]")
+        if splice:
             raw_u = encode_data({self._out_signal: u / self._out_factor}, self._u_signals,
                                 self._u_formats, True)
             merged = (int.from_bytes(command.data, "big") & self._copy_mask) | raw_u

@@ -233,6 +233,9 @@ class GatewayCore:
         self.gate = SafetyGate(self.limits, period_s=self.period_s, wheelbase_m=self.wheelbase_m,
                                steer_ratio=self.steer_ratio, metadata=meta,
                                residual_limit_rad=self.residual_limit_rad)
+        # The gate's per-command calls, bound once (the gate's own methods, one call level less)
+        self._gate_apply = self.gate.output.apply
+        self._gate_passthrough = self.gate.output.reset
         self._e_hat = math.nan
         self._model_reason = "warming_up"
         self._reset_compensator()
@@ -291,7 +294,7 @@ class GatewayCore:
         if not math.isfinite(u2):
             counters["bad_command"] += 1
             self._reset_compensator()
-            self.gate.passthrough(now)
+            self._gate_passthrough(now)
             record = self._record(now, u2, math.nan, 0.0, u2, PASSTHROUGH, "bad_command", angle, speed,
                                   math.nan, 0.0, t0)
             return CycleResult(False, u2, u2, 0.0, math.nan, PASSTHROUGH, "bad_command", record)
@@ -368,7 +371,7 @@ class GatewayCore:
                     compensator.hold_integral()
                 self._comp_out, self._branch = compensator.step(e_hat, gamma_d, grid_dt, gain * g)
             u1_before_g, u1_wanted = self._seam(gain, g)
-            u, u1, gate_reason = self.gate.apply(u2, u1_wanted, speed, now)
+            u, u1, gate_reason = self._gate_apply(u2, u1_wanted, speed, now)
             if gate_reason is not None:
                 reason = gate_reason
                 u = u2
@@ -387,7 +390,7 @@ class GatewayCore:
         elif reason:
             counters[reason] += 1
             self._reset_compensator()
-            self.gate.passthrough(now)
+            self._gate_passthrough(now)
         else:
             counters["compensated"] += 1
         if tick:

@@ -44,6 +44,9 @@ class FeatureBuffer:
         self.width = len(self.features)
         self._ring = np.zeros(2 * self.taps * self.width, dtype=np.float32)
         self._views = [self._ring[h * self.width:(h + self.taps) * self.width] for h in range(self.taps)]
+        # slot h and its mirror h + taps as one (2, width) view: a sample is written by one assignment
+        mirrored = self._ring.reshape(2, self.taps, self.width)
+        self._slots = [mirrored[:, h] for h in range(self.taps)]
         self._head = 0            # slot of the newest sample
         self._count = 0           # samples held (saturates at taps)
         self._last_t = -math.inf
@@ -96,8 +99,14 @@ class FeatureBuffer:
                 self._write_slot(self._head, values)
                 self._store_last(values)
                 return self._count >= self.taps
-            elif steps == 1:
-                self._write_new(values)
+            elif steps == 1:             # the usual case, inlined: _write_new + _store_last
+                head = self._head = (self._head - 1) % self.taps
+                self._slots[head][...] = values
+                if self._count < self.taps:
+                    self._count += 1
+                self._last_t = now
+                self._last[:] = values
+                return self._count >= self.taps
             elif steps <= 1 + MAX_FILLED_TAPS:
                 last, scratch = self._last, self._scratch
                 for k in range(1, steps):
@@ -123,9 +132,4 @@ class FeatureBuffer:
             self._count += 1
 
     def _write_slot(self, slot: int, values: Sequence[float]) -> None:
-        w = self.width
-        a = slot * w
-        b = (slot + self.taps) * w
-        ring = self._ring
-        ring[a:a + w] = values
-        ring[b:b + w] = ring[a:a + w]
+        self._slots[slot][...] = values       # both copies, broadcast in one numpy call

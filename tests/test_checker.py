@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gateway import checker as checker_module
 from gateway.checker import LATCH_S, CheckerLimits, OutputChecker
 from tests.conftest import DBC_PATH
 
@@ -390,3 +391,26 @@ def test_processing_jitter_does_not_fake_a_rate_violation():
     assert c.check(frame(CMD_IN, 0), frame(CMD_OUT, 0), 1.0, 1.010, planner_seq=1, command_time=1.0) is None
     assert c.check(frame(CMD_IN, 0), frame(CMD_OUT, 200), 1.05, 1.051, planner_seq=2, command_time=1.05) is None
     assert c.check(frame(CMD_IN, 0), frame(CMD_OUT, 410), 1.10, 1.101, planner_seq=3, command_time=1.10) == "rate"
+
+
+def test_the_audited_planner_frame_is_read_once_and_only_for_the_same_payload(monkeypatch):
+    """check() reuses audit_counter's decode of the same payload, never another frame's."""
+    c = checker()
+    planner = frame(CMD_IN, 100, COUNT=7)
+    c.audit_counter(bytearray(planner))                   # the loop hands python-can's bytearray
+    reads: list[bytes] = []
+    original = checker_module._raw
+
+    def counting(message, data):
+        reads.append(bytes(data))
+        return original(message, data)
+
+    monkeypatch.setattr(checker_module, "_raw", counting)
+    assert c.check(bytearray(planner), frame(CMD_OUT, 100, COUNT=7), 1.0, 1.0, planner_seq=1,
+                   command_time=1.0, passthrough=True) is None
+    assert reads == [frame(CMD_OUT, 100, COUNT=7)]        # the planner frame came from the audit
+    other = frame(CMD_IN, 0, COUNT=8)                     # a different payload: decoded on its own
+    assert c.check(other, frame(CMD_OUT, 100, COUNT=8), 1.05, 1.05, planner_seq=2, command_time=1.05) is None
+    assert reads[1:] == [other, frame(CMD_OUT, 100, COUNT=8)]
+    # and judged on its own bits: the audited frame's COUNT 7 would pass here, its own COUNT 8 does not
+    assert c.check(other, frame(CMD_OUT, 0, COUNT=7), 1.1, 1.1, planner_seq=3, command_time=1.1) == "signals"

@@ -317,3 +317,32 @@ def test_fit_payload_pads_cuts_or_refuses():
     assert fit_payload(b"\x01\x02", 4, 2) == b"\x01\x02\x00\x00"
     assert fit_payload(b"\x01\x02\x03\x04\x05", 4, 2) == b"\x01\x02\x03\x04"
     assert fit_payload(b"\x01", 4, 2) is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8),
+       message=st.sampled_from(["SteeringReport", "GyroReport", "AccelReport", "WheelSpeedReport"]))
+def test_property_report_decode_equals_full_cantools_decode(codec, db, payload, message):
+    """The per-frame decoder (only the role signals, formats built once) gives what a full
+    `Message.decode` of every signal gives for those roles, on any payload."""
+    msg = db.get_message_by_name(message)
+    payload = payload[:msg.length]
+    full = msg.decode(payload, decode_choices=False)
+    got = codec.decode_report(msg.frame_id, payload)
+    expected = {role: float(full[signal]) * codec_factor(db, role)
+                for role, (name, signal) in ROLES.items() if name == message}
+    assert got == expected
+    assert set(got) == {role for role, (name, _) in ROLES.items() if name == message}
+
+
+def codec_factor(db, role: str) -> float:
+    from gateway.roles import resolve_role
+    message, signal = ROLES[role]
+    return resolve_role(db, role, message, signal).si_factor
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8))
+def test_property_command_decode_equals_full_cantools_decode(codec, db, payload):
+    assert dict(codec.decode_command(payload).signals) == db.get_message_by_name("SteeringCmd").decode(
+        payload, decode_choices=False)
