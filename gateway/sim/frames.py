@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 import cantools
+from cantools.database.utils import create_encode_decode_formats, decode_data, encode_data
 
 from ..errors import UserError
 from ..units import si_factor
@@ -44,6 +45,12 @@ class _MessageCodec:
             hi = sig.maximum if sig.maximum is not None else float("inf")
             self.specs[sig.name] = _SignalSpec(sig.name, 1.0 / factor, lo, hi)
         self._zero = {name: 0 for name in self.specs}
+        # A plain message is encoded by cantools' encode_data with its formats built once (what
+        # Message.encode does after its wrapper calls); a multiplexed one by Message.encode.
+        self._length = message.length
+        self._direct = not (message.is_multiplexed() or message.is_container)
+        self._signals = list(message.signals)
+        self._formats = create_encode_decode_formats(self._signals, self._length)
 
     def encode(self, values_si: dict[str, float]) -> bytes:
         data = dict(self._zero)
@@ -52,10 +59,17 @@ class _MessageCodec:
             spec = specs[name]
             v = value * spec.to_dbc
             data[name] = spec.lo if v < spec.lo else (spec.hi if v > spec.hi else v)
+        if self._direct:
+            return encode_data(data, self._signals, self._formats, True).to_bytes(self._length, "big")
         return self.message.encode(data, strict=False)
 
     def decode(self, payload: bytes) -> dict[str, float]:
-        raw = self.message.decode(payload, decode_choices=False)
+        raw: dict[str, float]
+        if self._direct:   # (data, length, signals, formats, decode_choices, scaling, truncated, excess)
+            raw = decode_data(payload, self._length, self._signals, self._formats,  # type: ignore[assignment]
+                              False, True, False, True)
+        else:
+            raw = self.message.decode(payload, decode_choices=False)
         specs = self.specs
         return {name: value / specs[name].to_dbc for name, value in raw.items()}
 
