@@ -267,19 +267,25 @@ class GatewayLoop:
 
     # ---------------------------------------------------------------------------------- lockstep
 
-    def poll(self, timeout: float = 0.0) -> int:
+    def poll(self, timeout: float = 0.0, only: str | None = None) -> int:
         """Drain both buses once in the caller's thread; returns the number of frames handled.
 
         The vehicle bus first (reports), then the planner bus (commands), then the vehicle bus again
         so frames that arrived meanwhile are not left for the next call. `timeout` bounds the wait
-        for the first frame on the planner bus only.
+        for the first frame on the planner bus only. `only` ("planner" or "vehicle", split bus):
+        drain just that bus, for a lockstep caller that has just sent there and knows nothing can
+        have arrived on the other (the simulator: it saves the empty reads).
         """
-        if self.shared:  # one bus: every frame is read once, in arrival order
+        if self.shared or only == "planner":  # one bus: every frame is read once, in arrival order
             handled = self._drain(self.planner_bus, True, timeout)
-        else:
+        elif only == "vehicle":
+            handled = self._drain(self.vehicle_bus, False, 0.0)
+        elif only is None:
             handled = self._drain(self.vehicle_bus, False, 0.0)
             handled += self._drain(self.planner_bus, True, timeout)
             handled += self._drain(self.vehicle_bus, False, 0.0)
+        else:
+            raise ValueError(f"only must be 'planner', 'vehicle' or None, got {only!r}")
         self.housekeeping.poll()     # online estimates refresh in line on grid time (no threads here)
         return handled
 

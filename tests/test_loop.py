@@ -536,3 +536,17 @@ def test_shadow_mode_sends_the_planners_frame_unchanged_and_publishes_u1_shadow(
         assert rig.loop.core.online.refreshes >= 1           # lockstep: refreshed in line by poll()
     finally:
         rig.close()
+
+
+def test_poll_only_one_bus_leaves_the_other_for_later(rig) -> None:
+    """Lockstep callers may drain just the bus they sent to; the other bus's frames wait, unlost."""
+    rig.now = 1.0
+    rig.ecu.send(rig.report_frame(5.0))
+    rig.planner.send(rig.command_frame(10.0))
+    assert rig.loop.poll(0.0, "vehicle") == 1            # the report (forwarded to the planner side)
+    assert commands_at(drain(rig.ecu)) == []              # the command still waits on the planner bus
+    assert [m.arbitration_id for m in drain(rig.planner)] == [rig.report.frame_id]
+    assert rig.loop.poll(0.0, "planner") == 1
+    assert len(commands_at(drain(rig.ecu))) == 1
+    with pytest.raises(ValueError, match="only must be"):
+        rig.loop.poll(0.0, "both")

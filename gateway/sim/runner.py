@@ -28,7 +28,10 @@ from .scenarios import Scenario
 
 
 class PollableGateway(Protocol):
-    def poll(self, timeout: float = 0.0) -> int: ...
+    def poll(self, timeout: float = 0.0, only: str | None = None) -> int:
+        """Handle what waits on the buses; `only` ("planner" | "vehicle"): just the bus the runner
+        has sent to (nothing can have arrived on the other)."""
+        ...
 
 
 GatewayFactory = Callable[[can.BusABC, can.BusABC, Callable[[], float]], PollableGateway]
@@ -44,9 +47,12 @@ class ForwardingBridge:
         self.planner_bus = planner_bus
         self.vehicle_bus = vehicle_bus
 
-    def poll(self, timeout: float = 0.0) -> int:
+    def poll(self, timeout: float = 0.0, only: str | None = None) -> int:
         n = 0
-        for src, dst in ((self.vehicle_bus, self.planner_bus), (self.planner_bus, self.vehicle_bus)):
+        pairs = ((self.vehicle_bus, self.planner_bus), (self.planner_bus, self.vehicle_bus))
+        if only is not None:
+            pairs = (pairs[0],) if only == "vehicle" else (pairs[1],)
+        for src, dst in pairs:
             msg = src.recv(0.0)
             while msg is not None:
                 dst.send(msg)
@@ -221,14 +227,14 @@ def run_lockstep(scenario: Scenario, settings: SimSettings | None = None,
             send_all(sent, planner_send, log, PLANNER_CHANNEL)
             frames["planner_sent"] += len(sent)
             if sent:
-                poll(0.0)
+                poll(0.0, "planner")      # every report was drained after the last step's sends
             frames["ecu_received"] += deliver_to_ecu(plant, vehicle_recv, log)[0]
             plant.advance()
             reports = plant.report_frames()
             send_all(reports, vehicle_send, log, VEHICLE_CHANNEL)
             frames["reports_sent"] += len(reports)
             if reports:
-                poll(0.0)
+                poll(0.0, "vehicle")      # the planner side sent nothing since its own poll
             msg = planner_recv(0.0)
             while msg is not None:  # the planner uses its pose from the INS; the reports are drained
                 frames["planner_received"] += 1

@@ -4,7 +4,10 @@ Target (README benchmarks): single-track model ≥ 50× real time on one core, w
 pass-through between planner and ECU on virtual buses. Also printed: the plain forwarding bridge
 instead of the gateway, the multi-body model, logging to .blf, and the rich-excitation drive.
 The wall time counts the run loop (not building the gateway). Pin to one core with `taskset -c 0`.
-Targets (issue 13): single-track ≥ 100×, multi-body ≥ 40× real time.
+Targets (issue 13): single-track ≥ 100×, multi-body ≥ 40× real time. Floors: the plain forwarding bridge
+(the buses and the plant, nothing of the gateway) and the plant alone (planner, ECU, vehicle model and
+sensors stepped in the same order, the planner's frame handed straight to the ECU: no bus, no gateway),
+which bounds what any gateway could reach.
 Run: python tests/bench/bench_sim.py [--json PATH] [--quick]   (from the repository root)
 """
 
@@ -14,12 +17,13 @@ import os
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.sim.plant import SimSettings  # noqa: E402
+from gateway.sim.plant import Plant, SimSettings  # noqa: E402
 from gateway.sim.runner import bridge_factory, run_lockstep  # noqa: E402
 from gateway.sim.scenarios import get_scenario  # noqa: E402
 from tests.bench.common import Results, arguments, load_line  # noqa: E402
@@ -41,6 +45,26 @@ def measure(label: str, scenario_name: str, repeats: int = REPEATS, **kwargs) ->
     return statistics.median(factors)
 
 
+def plant_alone(label: str, scenario_name: str, model: str, repeats: int = REPEATS) -> float:
+    """The floor: the same plant steps, frames built and encoded as in a run, the planner's command
+    frame handed to the ECU directly and the reports dropped (no bus, no gateway)."""
+    scenario = get_scenario(scenario_name)
+    factors = []
+    for seed in range(repeats):
+        plant = Plant(scenario, SimSettings(seed=seed, model=model))
+        started = time.perf_counter()
+        while not plant.finished:
+            for msg in plant.planner_frames():
+                plant.on_vehicle_frame(msg)
+            plant.advance()
+            plant.report_frames()
+        wall = time.perf_counter() - started
+        factors.append(plant.now / wall)
+    print(f"{label:<48} real-time factor median {statistics.median(factors):6.1f}x "
+          f"(min {min(factors):5.1f}, max {max(factors):5.1f}, n={repeats})")
+    return statistics.median(factors)
+
+
 def main() -> int:
     args = arguments(__doc__)
     repeats = 1 if args.quick else REPEATS
@@ -49,15 +73,21 @@ def main() -> int:
     print(f"python {sys.version.split()[0]}, cpus allowed {affinity}; {load_line()}")
     st = measure("dlc st, gateway loop pass-through", "dlc", repeats)
     bridge = measure("dlc st, plain forwarding bridge", "dlc", repeats, gateway_factory=bridge_factory)
+    st_plant = plant_alone("dlc st, plant alone (no bus, no gateway)", "dlc", "st", repeats)
     results.add("sim.st", "lockstep simulation, single-track, real gateway loop", st, "x real time",
                 budget=100.0, at_least=True, floor="sim.st_bridge")
     results.add("sim.st_bridge", "lockstep simulation, single-track, plain forwarding bridge", bridge, "x real time")
+    results.add("sim.st_plant", "single-track plant alone (no bus, no gateway)", st_plant, "x real time",
+                table=False)
     if not args.quick:
         with tempfile.TemporaryDirectory() as tmp:
             measure("dlc st, gateway loop, .blf log", "dlc", log_path=Path(tmp) / "dlc.blf")
     mb = measure("dlc mb (multi-body, RK4 5 ms), gateway loop", "dlc", min(repeats, 3), model="mb")
+    mb_plant = plant_alone("dlc mb, plant alone (no bus, no gateway)", "dlc", "mb", min(repeats, 3))
     results.add("sim.mb", "lockstep simulation, multi-body, real gateway loop", mb, "x real time",
-                budget=40.0, at_least=True)
+                budget=40.0, at_least=True, floor="sim.mb_plant")
+    results.add("sim.mb_plant", "multi-body plant alone (no bus, no gateway)", mb_plant, "x real time",
+                table=False)
     if not args.quick:
         measure("rich st (training drive), gateway loop", "rich", repeats=2)
     print(load_line())
