@@ -49,7 +49,8 @@ class ForwardingBridge:
 
     def poll(self, timeout: float = 0.0, only: str | None = None) -> int:
         n = 0
-        pairs = ((self.vehicle_bus, self.planner_bus), (self.planner_bus, self.vehicle_bus))
+        pairs: tuple[tuple[can.BusABC, can.BusABC], ...] = (
+            (self.vehicle_bus, self.planner_bus), (self.planner_bus, self.vehicle_bus))
         if only is not None:
             pairs = (pairs[0],) if only == "vehicle" else (pairs[1],)
         for src, dst in pairs:
