@@ -262,6 +262,9 @@ class GatewayCore:
             self.buffer = None
             self._plan = ()
             self._sample = []
+        # The plan split once: (sample slot, role index) copied as they are, and the derived ones
+        self._plan_roles = tuple((k, i) for k, (kind, i) in enumerate(self._plan) if kind == _ROLE)
+        self._plan_derived = tuple((k, kind, i) for k, (kind, i) in enumerate(self._plan) if kind != _ROLE)
         self._needed = tuple(sorted(needed))
         self._oor_left = 0        # cycles until an out-of-range sample has left the delay line
 
@@ -472,10 +475,10 @@ class GatewayCore:
         """Sample, push, check, predict. Returns "" or a model pass-through reason (ê in _e_hat)."""
         values = self._values
         sample = self._sample
-        for k, (kind, i) in enumerate(self._plan):
-            if kind == _ROLE:
-                sample[k] = values[i]
-            elif kind == _COMMAND_IN:
+        for k, i in self._plan_roles:
+            sample[k] = values[i]
+        for k, kind, i in self._plan_derived:
+            if kind == _COMMAND_IN:
                 sample[k] = u2
             elif kind == _ERROR_IN:
                 sample[k] = u2 - angle
