@@ -11,8 +11,8 @@ processes busy on every core, a woken thread waits for its time slice; SCHED_FIF
 value) puts the gateway's threads first. The first two are always applied; the scheduler only on
 request and only where the system allows it (it never makes the daemon fail).
 
-Opt-in, by environment (for `dbw-gateway run` started by hand; under systemd the unit's
-CPUSchedulingPolicy= / CPUAffinity= / Nice= do the same before exec, see docs/performance.md):
+Opt-in, by environment (by hand, or the shipped systemd unit: `sched=fifo:40` with LimitRTPRIO=40,
+so a refusal is a warning here and never a failed start; see docs/performance.md):
 
     DBW_GATEWAY_REALTIME="sched=fifo:50 cpus=1"      # SCHED_FIFO priority 50, pinned to CPU 1
     DBW_GATEWAY_REALTIME="nice=-5"                   # stay SCHED_OTHER, nice -5

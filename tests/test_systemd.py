@@ -85,6 +85,23 @@ def test_unit_says_what_the_service_needs() -> None:
     assert s["SystemCallFilter"][0] == "@system-service"
 
 
+def test_unit_asks_for_realtime_scheduling_in_a_way_that_cannot_stop_the_start() -> None:
+    """SCHED_FIFO is requested by the daemon itself (it logs a refusal and runs on), allowed by an
+    RLIMIT_RTPRIO that covers its priority; never by CPUSchedulingPolicy=, whose refusal fails the
+    start (214/SETSCHEDULER)."""
+    from gateway import realtime
+    s = unit_settings(UNIT)
+    assert "CPUSchedulingPolicy" not in s and "CPUSchedulingPriority" not in s
+    assert s["RestrictRealtime"] == ["no"]
+    (env,) = s["Environment"]
+    name, _, value = env.partition("=")
+    assert name == realtime.ENV
+    settings = realtime.parse(value)
+    assert settings.policy == "fifo" and settings.priority == realtime.DEFAULT_RT_PRIORITY
+    assert int(s["LimitRTPRIO"][0]) >= settings.priority
+    assert s["Nice"] == ["-5"]          # what applies where the policy is refused
+
+
 def _mdwe_supported() -> bool:
     libc = ctypes.CDLL(None, use_errno=True)
     return libc.prctl(66, 0, 0, 0, 0) >= 0   # PR_GET_MDWE: Linux >= 6.3
