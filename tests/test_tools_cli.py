@@ -27,8 +27,7 @@ def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(
         assert wait_until(lambda: out.exists() and len(out.read_text().splitlines()) == 20, timeout=3.0)
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        # closing the Zenoh session takes 4 s here alone, over 10 s with both cores loaded
-        stdout, stderr = proc.communicate(timeout=30)
+        stdout, stderr = proc.communicate(timeout=10)
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
     assert f"record: 20 records (cycle 20) on dbw/sim/gateway/cycle -> {out}; gaps 0" in stderr
