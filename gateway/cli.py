@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "sim": "gateway.sim.cli",
     "record": "gateway.learn.record",
     "dataset": "gateway.learn.dataset",
+    "replay": "gateway.replay",
     "analyze": "gateway.learn.analyze",
     "train": "gateway.learn.train",
     "calibrate": "gateway.learn.calibrate",

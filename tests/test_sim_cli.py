@@ -24,7 +24,7 @@ def test_lockstep_run_writes_a_log_standard_tools_read(capsys, tmp_path, suffix)
     log = tmp_path / f"run{suffix}"
     trajectory = tmp_path / "run.csv"
     rc, out, err = run_cli(capsys, "--scenario", "straight", "--param", "length_m=120", "--seed", "2",
-                           "--log", str(log), "--trajectory", str(trajectory))
+                           "--log", str(log), "--trajectory", str(trajectory), "--log-start", "2026-12-15T08:00:00Z")
     assert rc == 0, err
     summary = json.loads(out)
     assert summary["scenario"] == "straight" and summary["completed"] is True
@@ -34,7 +34,7 @@ def test_lockstep_run_writes_a_log_standard_tools_read(capsys, tmp_path, suffix)
     expected = summary["frames"]["reports_sent"] + summary["frames"]["planner_sent"] + \
         summary["frames"]["ecu_received"]
     assert len(frames) == expected
-    assert frames[0].timestamp == pytest.approx(0.0)
+    assert frames[0].timestamp == pytest.approx(1_797_321_600.0)     # the --log-start, wall clock
     assert trajectory.read_text().startswith("t,x,y,yaw")
 
 

@@ -44,7 +44,7 @@ def test_same_seed_same_log_bytes_and_a_different_seed_differs(tmp_path):
     for name, seed in (("a", 4), ("b", 4), ("c", 5)):
         for suffix in (".asc", ".log", ".blf"):
             run_lockstep(scenario, SimSettings(seed=seed, max_duration_s=6.0),
-                         log_path=tmp_path / f"{name}{suffix}")
+                         log_path=tmp_path / f"{name}{suffix}", log_start_s=1_797_321_600.0)
         runs[name] = {s: (tmp_path / f"{name}{s}").read_bytes() for s in (".asc", ".log", ".blf")}
     assert runs["a"] == runs["b"]
     assert runs["a"][".asc"] != runs["c"][".asc"]

@@ -1,26 +1,27 @@
 """Reading CAN log files (python-can formats) into decoded, SI-unit role time series.
 
-A log is read with python-can's `LogReader` (format by suffix: .blf, .asc, candump .log, .csv, .trc);
-every frame of a role's message on that role's bus channel is decoded with cantools and scaled to SI
+A log is read with python-can's `LogReader` (`gateway.learn.logfile`: format by suffix, channels by
+number or interface name, a cut log refused); every frame of a role's message on that role's bus channel is decoded with cantools and scaled to SI
 with `gateway.units`. An unreadable, empty or truncated-to-nothing log is a `UserError`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
 
 import can
 import numpy as np
-from can.util import channel2int
 
 from ..codec import fit_payload, used_length
 from ..errors import UserError
 from ..units import si_factor
-from .carconfig import DEFAULT_LOG_CHANNELS, LearnConfig
+from .carconfig import BUS_NAMES, DEFAULT_LOG_CHANNELS, LearnConfig
+from .logfile import LOG_SUFFIXES, ChannelKey, read_log_frames, sorted_channels
 
-LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+__all__ = ["LOG_SUFFIXES", "DecodedLog", "RoleSeries", "decode_log", "read_frames", "resolve_channels"]
 
 # Roles sent by the planner (logged on the planner channel); every other role comes from the vehicle bus.
 PLANNER_ROLES = ("command_in",)
@@ -42,48 +43,59 @@ class DecodedLog:
     frames_total: int
     frames_used: int
     decode_errors: int
-    channels_seen: list[int]
+    channels_seen: list[ChannelKey]
     notes: list[str] = field(default_factory=list)
 
 
 def read_frames(path: str | Path) -> list[can.Message]:
-    """All frames of a log file; `UserError` naming the file if it is missing, unreadable or empty."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: log file not found")
-    if not any(str(path).lower().endswith(s) or str(path).lower().endswith(s + ".gz") for s in LOG_SUFFIXES):
-        raise UserError(f"{path}: unknown log format (use one of {', '.join(LOG_SUFFIXES)})")
-    frames: list[can.Message] = []
-    try:
-        with can.LogReader(str(path)) as reader:
-            for message in reader:
-                frames.append(message)
-    except UserError:
-        raise
-    except Exception as exc:  # each reader raises its own types on corrupt input
-        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UserError(f"{path}: corrupt or unreadable log after {len(frames)} frames ({detail})") from None
-    frames = [m for m in frames if not m.is_error_frame and not m.is_remote_frame]
-    if not frames:
-        raise UserError(f"{path}: log holds no CAN data frames")
-    return frames
+    """All data frames of a log file (see `logfile.read_log_frames` for what is refused)."""
+    return read_log_frames(path).frames
 
 
-def _channel_of(message: can.Message) -> int:
-    channel = channel2int(message.channel)
-    return 0 if channel is None else channel
+def resolve_channels(requested: Mapping[str, ChannelKey | None] | None, seen: list[ChannelKey],
+                     shared_bus: bool = False) -> dict[str, ChannelKey]:
+    """Bus name → log channel: the one asked for (number or name), else by name, else 0/1.
+
+    An unset bus is the channel of its own name when the log has one (candump with interfaces named
+    `planner` and `vehicle`), else `DEFAULT_LOG_CHANNELS`. A log with a single channel carries every
+    bus. A channel asked for (or defaulted to) that the log does not hold is a `UserError` listing
+    the channels present, never a silent merge.
+    """
+    asked = dict(requested or {})
+    if len(seen) == 1:
+        return {bus: seen[0] for bus in BUS_NAMES}
+    names = {c.lower(): c for c in seen if isinstance(c, str)}
+    out: dict[str, ChannelKey] = {}
+    for bus in BUS_NAMES:
+        value = asked.get(bus)
+        if isinstance(value, str):
+            value = names.get(value.lower(), value)
+        if value is None:
+            value = names.get(bus, DEFAULT_LOG_CHANNELS[bus])
+        out[bus] = value
+    if shared_bus:
+        return out
+    absent = [bus for bus in BUS_NAMES if out[bus] not in seen]
+    if absent:
+        present = ", ".join(map(str, seen))
+        detail = "; ".join(f"the {bus} bus as channel {out[bus]!r}" for bus in absent)
+        raise UserError(f"the log has no frames on {detail} (channels present: {present}); give "
+                        f"--planner-channel/--vehicle-channel as a number or an interface name")
+    return out
 
 
 def decode_log(path: str | Path, config: LearnConfig, roles: list[str] | None = None,
-               channels: dict[str, int] | None = None, optional: list[str] | tuple[str, ...] = ()) -> DecodedLog:
+               channels: Mapping[str, ChannelKey | None] | None = None, optional: list[str] | tuple[str, ...] = (),
+               accept_truncated: bool = False) -> DecodedLog:
     """Decode the given roles (default: every role in the config) from one log file.
 
     A role in `optional` that the log does not carry is left out (and named in `notes`) instead of
     refusing the log. A frame shorter than its DBC length is decoded when it still holds every signal
     of its message, a longer one has its extra bytes ignored (the kit's drivers: `dlc >= sizeof`).
 
-    `channels` maps bus name → log channel (default: vehicle 0, planner 1, see `carconfig`). When the
-    log holds a single channel, every role is taken from it (a car logged on one bus).
+    `channels` maps bus name → log channel, a number or an interface name (unset: see
+    `resolve_channels`). When the log holds a single channel, every role is taken from it (a car
+    logged on one bus). `accept_truncated` keeps the frames of a log cut short (named in `notes`).
     """
     path = Path(path)
     db = config.load_dbc()
@@ -91,13 +103,12 @@ def decode_log(path: str | Path, config: LearnConfig, roles: list[str] | None = 
     unknown = [r for r in wanted if r not in config.roles]
     if unknown:
         raise UserError(f"{config.path}: role(s) {', '.join(unknown)} not mapped under 'roles'")
-    channel_map = dict(DEFAULT_LOG_CHANNELS if channels is None else channels)
-    frames = read_frames(path)
-    seen = sorted({_channel_of(m) for m in frames})
-    notes: list[str] = []
+    read = read_log_frames(path, accept_truncated=accept_truncated)
+    frames = read.frames
+    seen = sorted_channels(read.channels)
+    notes: list[str] = [] if read.problem is None else [f"log cut short, its {len(frames)} frames used: {read.problem}"]
     single = len(seen) == 1 or config.shared_bus
-    if single and len(seen) == 1:
-        channel_map = {"planner": seen[0], "vehicle": seen[0]}
+    channel_map = resolve_channels(channels, seen, config.shared_bus)
     if single and "command_out" in wanted and "command_in" in wanted:
         cin, cout = config.roles["command_in"], config.roles["command_out"]
         if cin.message == cout.message:
@@ -105,7 +116,7 @@ def decode_log(path: str | Path, config: LearnConfig, roles: list[str] | None = 
                          "is not separable and was left out")
             wanted = [r for r in wanted if r != "command_out"]
     # (arbitration id, channel) -> list of (role, signal name, SI factor)
-    routes: dict[tuple[int, int], list[tuple[str, str, float]]] = {}
+    routes: dict[tuple[int, ChannelKey], list[tuple[str, str, float]]] = {}
     messages = {}
     needed: dict[int, int] = {}
     for role in wanted:
@@ -114,8 +125,6 @@ def decode_log(path: str | Path, config: LearnConfig, roles: list[str] | None = 
         signal = message.get_signal_by_name(rs.signal)
         factor = si_factor(signal.unit, f"{config.dbc_path.name}: {rs.message}.{rs.signal}")
         bus = "planner" if role in PLANNER_ROLES else "vehicle"
-        if bus not in channel_map:
-            raise UserError(f"no log channel given for the {bus} bus")
         key = (message.frame_id, channel_map[bus])
         routes.setdefault(key, []).append((role, rs.signal, factor))
         messages[message.frame_id] = message
@@ -124,8 +133,8 @@ def decode_log(path: str | Path, config: LearnConfig, roles: list[str] | None = 
     values: dict[str, list[float]] = {r: [] for r in wanted}
     used = errors = 0
     short: dict[int, int] = {}       # frame id -> length of a frame too short for its signals
-    for frame in frames:
-        route = routes.get((frame.arbitration_id, _channel_of(frame)))
+    for frame, channel in zip(frames, read.channels, strict=True):
+        route = routes.get((frame.arbitration_id, channel))
         if route is None:
             continue
         message = messages[frame.arbitration_id]

@@ -25,12 +25,29 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--max-age", type=float, default=DEFAULT_MAX_AGE_S,
                         help="a row is valid only if every signal is at most this old (s)")
     parser.add_argument("--roles", help="comma-separated roles to decode (default: all in the config)")
-    parser.add_argument("--planner-channel", type=int, default=DEFAULT_LOG_CHANNELS["planner"],
-                        help="log channel of the planner bus")
-    parser.add_argument("--vehicle-channel", type=int, default=DEFAULT_LOG_CHANNELS["vehicle"],
-                        help="log channel of the vehicle bus")
+    parser.add_argument("--planner-channel", type=log_channel, default=None, metavar="N|NAME",
+                        help="log channel of the planner bus: a number (0-based, as python-can reads it) or "
+                             "a candump interface name (default: the channel named 'planner' if the log "
+                             f"has one, else {DEFAULT_LOG_CHANNELS['planner']})")
+    parser.add_argument("--vehicle-channel", type=log_channel, default=None, metavar="N|NAME",
+                        help="log channel of the vehicle bus (default: the channel named 'vehicle' if the "
+                             f"log has one, else {DEFAULT_LOG_CHANNELS['vehicle']})")
+    parser.add_argument("--accept-truncated", action="store_true",
+                        help="use the frames of a log that was cut short (default: refuse it)")
     parser.set_defaults(func=run)
     return parser
+
+
+def log_channel(text: str) -> int | str:
+    """A channel option's value: a number, or an interface name (candump's can0 is channel 0)."""
+    text = text.strip()
+    if not text:
+        raise argparse.ArgumentTypeError("empty channel (give a number or an interface name)")
+    if text.isdigit():
+        return int(text)
+    if text.startswith("-") and text[1:].isdigit():
+        raise argparse.ArgumentTypeError(f"{text}: a channel number is >= 0")
+    return text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
             if required not in roles:
                 roles.append(required)
     channels = {"planner": args.planner_channel, "vehicle": args.vehicle_channel}
-    logs = [decode_log(path, config, roles=roles, channels=channels) for path in args.logs]
+    logs = [decode_log(path, config, roles=roles, channels=channels, accept_truncated=args.accept_truncated)
+            for path in args.logs]
     table = build_table(logs, period_s=args.period, max_age_s=args.max_age)
     if table.info["valid_rows"] == 0:
         raise UserError(f"{args.logs[0]}: no row has every signal fresh within {args.max_age} s "

@@ -24,6 +24,7 @@ import contextlib
 import json
 import logging
 import signal
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -34,9 +35,13 @@ import can
 
 from ..errors import UserError
 from .carconfig import DEFAULT_LOG_CHANNELS
+from .logfile import log_suffix
 
 _log = logging.getLogger(__name__)
 
+RECORD_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".mf4", ".csv")
+CHANNELLESS = (".csv",)     # python-can's CSV has no channel column
+NO_FRAME_EXIT = 1           # the recording ran but holds nothing: a failure for scripts, not a usage error
 RATE_GAP_CYCLES = 2.5      # a periodic frame later than this many cycles is a gap (jitter below it is not)
 COUNTER_NAMES = ("COUNT", "COUNTER", "CNT", "ROLLING_COUNTER")
 
@@ -215,7 +220,7 @@ class BusRecorder:
         return {
             "path": str(self.path),
             "duration_s": round(end - self.started, 3),
-            "frames": sum(s.frames for s in self.channels.values()),
+            "frames": self.frames_total(),
             "channels": {str(ch): {"frames": s.frames,
                                    "by_message": {names.get(i, hex(i)): n for i, n in sorted(s.by_id.items())}}
                          for ch, s in self.channels.items()},
@@ -223,9 +228,13 @@ class BusRecorder:
                       "rate_gaps": self.drops.rate_gaps, "rate_missing": self.drops.rate_missing,
                       "listener_errors": self.drops.listener_errors, "decode_errors": self.drops.decode_errors,
                       "interface": self._kernel_drops()},
-            "lossless": (self.drops.counter_missing == 0 and not self.drops.rate_missing
+            # nothing seen proves nothing: a recording without a frame is never lossless
+            "lossless": (self.frames_total() > 0 and self.drops.counter_missing == 0 and not self.drops.rate_missing
                          and self.drops.listener_errors == 0 and not self._kernel_dropped()),
         }
+
+    def frames_total(self) -> int:
+        return sum(s.frames for s in self.channels.values())
 
     def _kernel_drops(self) -> dict:
         out: dict[str, object] = {}
@@ -244,15 +253,18 @@ class BusRecorder:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
-        "record", help="log the config's buses to .blf/.asc/candump .log, counting any dropped frame",
+        "record", help="log the config's buses to .blf/.asc/candump .log/.trc/.mf4, counting any dropped frame",
         description="Log the planner and vehicle buses of the config (vehicle = channel 0, planner = "
                     "channel 1) until --duration, --max-frames or Ctrl-C/SIGTERM; print a summary "
-                    "with counter gaps and rate gaps.")
+                    "with counter gaps and rate gaps. Exits 1 (and is not lossless) when no frame was seen.")
     parser.add_argument("-c", "--config", required=True, help="gateway YAML config (buses, dbc, roles)")
-    parser.add_argument("-o", "--output", required=True, help="log file; format by suffix (.blf, .asc, .log)")
+    parser.add_argument("-o", "--output", required=True,
+                        help=f"log file; python-can format by suffix ({', '.join(RECORD_SUFFIXES)}; .csv only "
+                             f"for a shared bus: it stores no channel)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     parser.add_argument("--duration", type=float, help="seconds to record (default: until interrupted)")
-    parser.add_argument("--max-frames", type=int, help="stop after this many frames")
-    parser.add_argument("--summary", help="also write the summary JSON to this file")
+    parser.add_argument("--max-frames", type=int, help="stop after this many frames (default: no limit)")
+    parser.add_argument("--summary", help="also write the summary JSON to this file (default: stdout only)")
     parser.set_defaults(func=run)
     return parser
 
@@ -265,10 +277,18 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
     if args.max_frames is not None and args.max_frames <= 0:
         raise UserError(f"--max-frames must be > 0, got {args.max_frames}")
-    suffix = "".join(Path(args.output).suffixes[-2:]).lower()
-    if not any(suffix.endswith(s) for s in (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".txt")):
-        raise UserError(f"{args.output}: unknown log format (use .blf, .asc or candump .log)")
+    output = Path(args.output)
+    suffix = log_suffix(output)
+    if suffix not in RECORD_SUFFIXES:
+        raise UserError(f"-o {output}: unknown log format (use one of {', '.join(RECORD_SUFFIXES)})")
+    if not output.parent.exists():
+        raise UserError(f"-o {output}: directory {output.parent} does not exist")
+    if output.exists() and not args.overwrite:
+        raise UserError(f"-o {output}: file exists (give --overwrite to replace it)")
     config = load_config(args.config, validate_model=False)
+    if suffix in CHANNELLESS and not config.shared_bus:
+        raise UserError(f"-o {output}: python-can's {suffix} stores no channel, the planner and vehicle buses "
+                        f"would merge (use .blf, .asc, .log, .trc or .mf4)")
     planner_bus, vehicle_bus = open_buses(config)
     if planner_bus is vehicle_bus:
         buses = {0: vehicle_bus}
@@ -301,4 +321,9 @@ def run(args: argparse.Namespace) -> int:
     if args.summary:
         Path(args.summary).write_text(text)
     print(text)
+    if summary["frames"] == 0:
+        where = ", ".join(f"{i}:{c}" for i, c in interfaces.values())
+        print(f"dbw-gateway record: warning: no frame seen in {summary['duration_s']} s on {where} "
+              f"(is anything sending? are the config's buses right?)", file=sys.stderr)
+        return NO_FRAME_EXIT
     return 0

@@ -55,7 +55,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="pure pursuit k in ld = ld0 + k·v (smaller = lightly damped); same as --setting")
     parser.add_argument("--tau", type=float, default=None, metavar="S",
                         help="actuator transport delay, s (default 0.2)")
-    parser.add_argument("--log", type=Path, default=None, help="CAN log (.blf, .asc, candump .log)")
+    parser.add_argument("--log", type=Path, default=None,
+                        help="CAN log, python-can format by suffix: .blf, .asc, candump .log, .trc, .csv, "
+                             ".mf4 (needs asammdf)")
+    parser.add_argument("--log-start", default="now", metavar="WHEN",
+                        help="wall-clock time of the log's first frame: 'now', seconds since 1970 or an ISO "
+                             "date (2026-12-15T08:00:00Z); frames are stamped WHEN + simulated time")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace existing --log/--trajectory/--plot files (default: refuse)")
     parser.add_argument("--trajectory", type=Path, default=None, help="ground-truth CSV")
     parser.add_argument("--plot", type=Path, default=None, help="figure of the run (.png, .pdf, .svg)")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
@@ -95,6 +102,7 @@ def _scenario_overrides(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .logs import parse_log_start
     from .runner import REPO_CONFIG, run_lockstep, settings_from_config
     from .scenarios import get_scenario
     from .world import scenario_params, world_params
@@ -104,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{config_path}: config file not found")
     overrides = {**scenario_params(args.vehicle, args.scenario), **_scenario_overrides(args.param)}
     scenario = get_scenario(args.scenario, **overrides)
-    if args.plot is not None and not args.plot.parent.exists():
-        raise UserError(f"{args.plot}: directory {args.plot.parent} does not exist")
+    check_outputs(args)
+    log_start_s = parse_log_start(args.log_start)
     setting = args.setting
     if args.lookahead_gain is not None:
         if args.planner != "pure_pursuit":
@@ -128,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
                                     max_duration_s=args.duration,
                                     planner_silent_after_s=0.0 if args.no_planner else None)
     if args.realtime:
-        result = _run_realtime(config_path, scenario, settings, args)
+        result = _run_realtime(config_path, scenario, settings, args, log_start_s)
     else:
         if args.no_planner:
             raise UserError("--no-planner needs --realtime (in lockstep there is no one else to steer)")
@@ -136,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         if args.gateway == "config":
             factory = _configured_gateway_factory(config_path)
         result = run_lockstep(scenario, settings, gateway_factory=factory, log_path=args.log,
-                              trajectory_path=args.trajectory)
+                              trajectory_path=args.trajectory, log_start_s=log_start_s)
     if args.plot is not None:
         from .plot import plot_run
 
@@ -157,7 +165,17 @@ def _configured_gateway_factory(config_path: Path):
     return factory
 
 
-def _run_realtime(config_path: Path, scenario, settings, args):
+def check_outputs(args: argparse.Namespace) -> None:
+    """Every output path is checked before the run: folder present, suffix known, no silent overwrite."""
+    from .logs import check_log_suffix, check_output
+
+    if args.log is not None:
+        check_log_suffix(args.log)
+    for option, path in (("--log", args.log), ("--trajectory", args.trajectory), ("--plot", args.plot)):
+        check_output(path, args.overwrite, option)
+
+
+def _run_realtime(config_path: Path, scenario, settings, args, log_start_s: float):
     import signal
     import threading
 
@@ -171,7 +189,7 @@ def _run_realtime(config_path: Path, scenario, settings, args):
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         return run_realtime(scenario, settings, planner_bus, vehicle_bus, log_path=args.log,
-                            trajectory_path=args.trajectory, stop=stop)
+                            trajectory_path=args.trajectory, stop=stop, log_start_s=log_start_s)
     except KeyboardInterrupt:
         stop.set()
         raise

@@ -2,8 +2,8 @@
 
 The gateway is not in this process: `dbw-gateway run` (or a real one) sits between the planner bus and
 the vehicle bus. The planner sends on the planner bus; the ECU and the sensors live on the vehicle bus
-(one object when both are the same bus). Frames are logged with simulated time stamps (seconds since
-the run started), like the lockstep logs.
+(one object when both are the same bus). Frames are logged like the lockstep logs: `log_start_s` (the
+CLI: the wall clock at the start) plus the simulated time.
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ from .scenarios import Scenario
 
 def run_realtime(scenario: Scenario, settings: SimSettings, planner_bus: can.BusABC, vehicle_bus: can.BusABC,
                  log_path: str | Path | None = None, trajectory_path: str | Path | None = None,
-                 stop: threading.Event | None = None, clock=time.monotonic, sleep=time.sleep) -> SimResult:
+                 stop: threading.Event | None = None, clock=time.monotonic, sleep=time.sleep,
+                 log_start_s: float = 0.0) -> SimResult:
     """Run `scenario` in wall-clock time until it ends or `stop` is set; the buses stay open."""
     plant = Plant(scenario, settings)
     shared = planner_bus is vehicle_bus
-    logger = open_can_log(log_path) if log_path is not None else None
+    logger = open_can_log(log_path, log_start_s) if log_path is not None else None
     log = logger.on_message_received if logger is not None else None
     frames = {"planner_sent": 0, "reports_sent": 0, "ecu_received": 0, "planner_received": 0, "overruns": 0}
     stop = stop or threading.Event()

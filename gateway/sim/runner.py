@@ -193,18 +193,18 @@ def _channel_names() -> tuple[str, str]:
 
 def run_lockstep(scenario: Scenario, settings: SimSettings | None = None,
                  gateway_factory: GatewayFactory | None = None, log_path: str | Path | None = None,
-                 trajectory_path: str | Path | None = None) -> SimResult:
+                 trajectory_path: str | Path | None = None, log_start_s: float = 0.0) -> SimResult:
     """Run `scenario` to its end in lockstep and return the time series.
 
     `gateway_factory=None` puts the real gateway loop in pass-through between planner and ECU (from
     config/gateway.yaml without a model). `log_path` writes the CAN traffic (python-can writer by
-    suffix, simulated time stamps; see `gateway.sim.logs` for channels); `trajectory_path` the
-    ground-truth CSV.
+    suffix, stamped `log_start_s` + simulated time: 0 keeps the simulated time, the CLI passes
+    the wall clock; see `gateway.sim.logs` for channels); `trajectory_path` the ground-truth CSV.
     """
     settings = settings or SimSettings()
     plant = Plant(scenario, settings)
     factory = gateway_factory or default_gateway_factory(settings.config_path or REPO_CONFIG)
-    logger = open_can_log(log_path) if log_path is not None else None
+    logger = open_can_log(log_path, log_start_s) if log_path is not None else None
     planner_channel, vehicle_channel = _channel_names()
     if settings.shared_bus:  # one bus: the planner's and the gateway's command frames differ by ID
         vehicle_channel = planner_channel
