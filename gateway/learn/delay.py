@@ -20,8 +20,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.signal import correlate, correlation_lags
 
 from ..errors import UserError
+from ..online import parabolic_peak
 
 # What the paper reports (section III.B, Figs. 6 and 7); shown beside our numbers.
 PAPER_FIG7 = {
@@ -228,21 +231,18 @@ def xcorr_delay(command, measured, period_s: float, max_delay_s: float = 0.5) ->
         raise UserError(f"delay analysis: need more than {max_lag + 3} samples for a "
                         f"{max_delay_s} s lag search, got {u.shape[0]}")
     n = u.shape[0] - max_lag
-    target = theta[max_lag:]
-    target = target - target.mean()
-    target_norm = np.sqrt(np.sum(target ** 2))
+    target = theta[max_lag:] - theta[max_lag:].mean()
+    # scipy: Σ_j u[k + j]·target[j] for every window start k (target has zero mean, so the window's
+    # own mean drops out of the numerator); the lag of window k is max_lag − k
+    numerator = correlate(u, target, mode="valid")
+    lag_of_window = max_lag - correlation_lags(u.shape[0], n, mode="valid")
+    windows = sliding_window_view(u, n)
+    spread = np.sqrt(np.sum((windows - windows.mean(axis=1, keepdims=True)) ** 2, axis=1))
+    denominator = np.sqrt(np.sum(target ** 2)) * spread
+    safe = np.where(denominator > 0, denominator, 1.0)
     correlation = np.empty(max_lag + 1)
-    for lag in range(max_lag + 1):
-        shifted = u[max_lag - lag: max_lag - lag + n]
-        shifted = shifted - shifted.mean()
-        denom = target_norm * np.sqrt(np.sum(shifted ** 2))
-        correlation[lag] = float(np.sum(target * shifted) / denom) if denom > 0 else 0.0
+    correlation[lag_of_window] = np.where(denominator > 0, numerator / safe, 0.0)
     peak = int(np.argmax(correlation))
-    refined = float(peak)
-    if 0 < peak < max_lag:
-        left, centre, right = correlation[peak - 1], correlation[peak], correlation[peak + 1]
-        curvature = left - 2.0 * centre + right
-        if curvature < 0:
-            refined = peak + 0.5 * (left - right) / curvature
+    refined = parabolic_peak(correlation, peak)
     return XcorrDelay(tau_s=refined * period_s, tau_samples=peak, confidence=float(correlation[peak]),
                       lags_s=np.arange(max_lag + 1) * period_s, correlation=correlation)

@@ -26,9 +26,10 @@ def correlation_coefficient(measured, predicted) -> float:
 
 def coefficient_of_efficiency(measured, predicted) -> float:
     """Eq. (7): Nash–Sutcliffe efficiency, 1 − SSE / variance of the measured (1 = perfect, 0 = the mean)."""
+    from sklearn.metrics import r2_score  # the same formula (the coefficient of determination)
+
     h_get, h_pre = _pair(measured, predicted)
-    spread = np.sum((h_get - h_get.mean()) ** 2)
-    return float(1.0 - np.sum((h_pre - h_get) ** 2) / spread) if spread > 0 else float("nan")
+    return float(r2_score(h_get, h_pre)) if np.ptp(h_get) > 0 else float("nan")
 
 
 def rmse(measured, predicted) -> float:
