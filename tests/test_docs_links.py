@@ -40,3 +40,12 @@ def test_the_link_check_sees_a_broken_link(tmp_path):
     doc = tmp_path / "x.md"
     doc.write_text("[ok](x.md) [gone](missing/file.md) [web](https://example.org) [here](#a)\n")
     assert broken_links(doc) == ["missing/file.md"]
+
+
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:tmp|work|root|home|Users)/")
+
+
+def test_no_doc_names_a_path_of_one_machine():
+    """Paths such as /tmp/venv/... or /home/x/... are true on one machine only."""
+    found = {str(d.relative_to(REPO)): MACHINE_PATH.findall(d.read_text(encoding="utf-8")) for d in _docs()}
+    assert {k: v for k, v in found.items() if v} == {}

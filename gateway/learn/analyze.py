@@ -17,17 +17,37 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     delay = sub.add_parser("delay", help="Fig. 7: RMSE vs command shift, tau, delay share; Fig. 6 split")
     delay.add_argument("dataset", help=".npz from `dbw-gateway dataset`")
     delay.add_argument("-o", "--output", required=True, help="output prefix: writes PREFIX.json and PREFIX.png")
-    delay.add_argument("--step", type=float, default=0.02, help="shift step in s (paper: 0.02)")
-    delay.add_argument("--max-shift", type=float, default=0.40, help="largest shift in s (paper: 0.40)")
-    delay.add_argument("--threshold", type=float, default=0.2, help="straight/curve split |angle| in rad")
+    delay.add_argument("--step", type=positive_seconds, default=0.02, help="shift step in s, > 0 (paper: 0.02)")
+    delay.add_argument("--max-shift", type=positive_seconds, default=0.40,
+                       help="largest shift in s, > 0 (paper: 0.40)")
+    delay.add_argument("--threshold", type=positive_seconds, default=0.2,
+                       help="straight/curve split |angle| in rad, > 0")
     delay.set_defaults(func=run_delay)
     pca = sub.add_parser("pca", help="Table I: eigenvalues and contribution rates, unscaled and standardised")
     pca.add_argument("dataset", help=".npz from `dbw-gateway dataset`")
     pca.add_argument("-o", "--output", required=True, help="output prefix: writes PREFIX.json, .md and .png")
-    pca.add_argument("--threshold", type=float, default=0.99, help="cumulative Cr that selects features")
+    pca.add_argument("--threshold", type=share, default=0.99, help="cumulative Cr that selects features, in (0, 1]")
     pca.set_defaults(func=run_pca)
     parser.set_defaults(func=_need_analysis)
     return parser
+
+
+def positive_seconds(text: str) -> float:
+    """A step, shift or threshold: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def share(text: str) -> float:
+    value = positive_seconds(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
 
 
 def _need_analysis(args: argparse.Namespace) -> int:
@@ -91,6 +111,8 @@ def run_delay(args: argparse.Namespace) -> int:
     from ..digest import file_sha256
     from .table import AlignedTable
 
+    if args.step > args.max_shift:
+        raise UserError(f"--step {args.step} is larger than --max-shift {args.max_shift}")
     table = AlignedTable.load_npz(args.dataset)
     report = delay_report(table, args.step, args.max_shift, args.threshold)
     report["dataset"] = str(args.dataset)
@@ -126,16 +148,21 @@ def pca_matrix(table) -> tuple[np.ndarray, list[str]]:
 def plot_pca(unscaled, standardised, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
+    import textwrap
+
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), dpi=110)
     for ax, result, title in ((axes[0], unscaled, "unscaled (SI units)"), (axes[1], standardised, "standardised")):
         index = np.arange(len(result.features))
         ax.bar(index, 100 * result.contribution, color="C0")
         ax.plot(index, 100 * np.cumsum(result.contribution), "o-", color="C3", ms=3, label="cumulative")
-        ax.set_xticks(index, result.dominant, rotation=60, ha="right", fontsize=7)
+        # a feature may dominate more than one component: the number tells them apart
+        ax.set_xticks(index, [f"{i + 1}: {name}" for i, name in enumerate(result.dominant)], rotation=60,
+                      ha="right", fontsize=7)
+        ax.set_xlabel("principal component: number and the feature with its largest loading", fontsize=8)
         ax.set_ylabel("contribution rate Cr [%]")
-        ax.set_title(f"Table I, {title}; selected: {', '.join(result.selected)}", fontsize=8)
+        ax.set_title(textwrap.fill(f"Table I, {title}; selected: {', '.join(result.selected)}", 60), fontsize=8)
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -1,6 +1,6 @@
 """Table I: principal-component contribution rates of the candidate features (eq. 2).
 
-The paper centres the data and takes eigenvalues of the covariance matrix; its table reads as
+The paper centres the data and takes eigenvalues of the covariance matrix (scikit-learn's PCA); its table reads as
 unscaled (each eigenvalue carries the units of the feature that dominates it), so a feature's place
 in it depends on its units as much as on its information. We therefore report both:
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from sklearn.decomposition import PCA
 
 from ..errors import UserError
 
@@ -55,6 +56,17 @@ class PcaResult:
                  "cr": float(self.contribution[i]), "cumulative": float(cumulative[i])}
                 for i in range(len(self.features))]
 
+    @classmethod
+    def from_dict(cls, data: dict) -> PcaResult:
+        """Back from `to_dict` (the JSON `analyze pca` writes), to redraw its table and figure."""
+        rows = data["rows"]
+        return cls(features=tuple(data["features"]), standardised=bool(data["standardised"]),
+                   eigenvalues=np.array([r["eigenvalue"] for r in rows]),
+                   contribution=np.array([r["cr"] for r in rows]),
+                   dominant=tuple(r["dominant_feature"] for r in rows), loadings=np.array(data["loadings"]),
+                   selected=tuple(data["selected"]), threshold=float(data["threshold"]),
+                   n_samples=int(data["n_samples"]))
+
     def to_dict(self) -> dict:
         return {"standardised": self.standardised, "features": list(self.features), "rows": self.rows(),
                 "selected": list(self.selected), "threshold": self.threshold, "n_samples": self.n_samples,
@@ -80,11 +92,10 @@ def contribution_rates(matrix: np.ndarray, features: list[str] | tuple[str, ...]
         if constant:
             raise UserError(f"PCA: feature(s) {', '.join(constant)} are constant; standardising needs variance")
         centred = centred / spread
-    covariance = centred.T @ centred / (data.shape[0] - 1)
-    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
-    order = np.argsort(eigenvalues)[::-1]
-    eigenvalues = np.clip(eigenvalues[order], 0.0, None)
-    loadings = eigenvectors[:, order].T
+    # scikit-learn's PCA: eigenvalues of the covariance (n − 1) in decreasing order, via the SVD
+    pca = PCA(svd_solver="full").fit(centred)
+    eigenvalues = pca.explained_variance_
+    loadings = pca.components_
     total = eigenvalues.sum()
     contribution = eigenvalues / total if total > 0 else np.zeros_like(eigenvalues)
     dominant = tuple(features[int(np.argmax(np.abs(row)))] for row in loadings)
@@ -111,6 +122,6 @@ def markdown_table(unscaled: PcaResult, standardised: PcaResult) -> str:
     lines += ["", f"Selected (cumulative Cr ≥ {100 * unscaled.threshold:.0f} %): unscaled "
               f"{', '.join(unscaled.selected)}; standardised {', '.join(standardised.selected)}. "
               f"Samples: {unscaled.n_samples}.", "",
-              "Paper (Table I): | feature | eigenvalue | Cr |", "|---|---|---|"]
+              "Paper (Table I):", "", "| feature | eigenvalue | Cr |", "|---|---|---|"]
     lines += [f"| {name} | {value} | {100 * rate:.2f} % |" for name, value, rate in PAPER_TABLE_I]
     return "\n".join(lines) + "\n"
