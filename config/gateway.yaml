@@ -95,3 +95,4 @@ telemetry:
   connect: []
   multicast_scouting: false
   status_period_s: 1.0
+  # zenoh_config: zenoh.json5   # Zenoh's own json5 config (TLS, auth, access control): docs/telemetry.md

@@ -18,6 +18,7 @@ import logging
 import os
 import sys
 from types import ModuleType
+from typing import NoReturn
 
 from . import __version__
 from .errors import UserError
@@ -73,9 +74,42 @@ def _command_module(name: str) -> ModuleType:
         raise CommandUnavailable(name, module, exc) from exc
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """A usage mistake is one line on stderr naming the option and what is wrong, exit 2 (the usage
+    text is one `--help` away). Sub-command parsers are of the same class (argparse's default)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """argparse's ArgumentDefaultsHelpFormatter rule, minus the noise: an option's help ends with
+    "(default: X)" unless it already says its default, or it has none to show (a flag off by
+    default, None, an empty list)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("default" in text.lower() or default in (None, False, argparse.SUPPRESS) or default == []
+                or isinstance(action, (argparse._HelpAction, argparse._VersionAction))
+                or (not action.option_strings and action.nargs not in (argparse.OPTIONAL, argparse.ZERO_OR_MORE))):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def all_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """`parser` and every sub-command parser below it."""
+    found = [parser]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):
+                found.extend(all_parsers(child))
+    return found
+
+
 def build_parser(commands: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     """The parser with the given subcommands (default: all of them, which imports every module)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="dbw-gateway",
         description="Drive-by-wire steering gateway: decode, predict, compensate, re-emit, publish.")
     parser.add_argument("--version", action="version", version=f"dbw-gateway {__version__}")
@@ -83,6 +117,8 @@ def build_parser(commands: tuple[str, ...] | None = None) -> argparse.ArgumentPa
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in commands if commands is not None else tuple(COMMANDS):
         _command_module(name).add_parser(sub)
+    for each in all_parsers(parser):      # every --help shows the defaults (one rule for all commands)
+        each.formatter_class = DefaultsHelpFormatter
     return parser
 
 
@@ -109,8 +145,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dbw-gateway {exc.command}: error: {exc}", file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    level = max(logging.DEBUG, logging.WARNING - 10 * min(args.verbose, 2))
+    if getattr(args, "command", None) == "run":
+        # a service: its start, reload and stop lines (INFO) belong in the journal without -v
+        # (the unit's `-v run` stays INFO; -vv is debug)
+        level = min(level, logging.INFO)
+    # under systemd (JOURNAL_STREAM set) the journal stamps each line itself
+    stamp = "" if os.environ.get("JOURNAL_STREAM") else "%(asctime)s "
+    logging.basicConfig(level=level, format=f"{stamp}%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

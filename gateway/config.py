@@ -42,7 +42,7 @@ from .roles import (
     resolve_role,
 )
 from .schedule import ramp_points
-from .telemetry.settings import TelemetrySettings
+from .telemetry.settings import TelemetrySettings, endpoint_problem
 
 if TYPE_CHECKING:
     from onnxruntime import InferenceSession
@@ -505,6 +505,7 @@ def _telemetry(sec: Section, defaults: TelemetrySettings | None = None) -> Telem
         multicast_scouting=sec.boolean("multicast_scouting"),
         status_period_s=sec.number("status_period_s", low=0.0, low_open=True, high=60.0),
         required=sec.boolean("required") if sec.has("required") else True,
+        zenoh_config=_zenoh_file(sec),
     )
     sec.finish()
     if settings.enabled and mode == "client" and not settings.connect:
@@ -522,9 +523,26 @@ def _key_chunk(sec: Section, name: str) -> str:
 def _endpoints(sec: Section, name: str) -> tuple[str, ...]:
     endpoints = sec.string_list(name)
     for endpoint in endpoints:
-        if not re.fullmatch(r"(tcp|udp|tls|quic|unixsock-stream|ws)/.+", endpoint):
-            raise sec.error(name, f"not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447): {shown(endpoint)}")
+        problem = endpoint_problem(endpoint, listen=name == "listen")
+        if problem is not None:
+            raise sec.error(name, f"{problem}: {shown(endpoint)}")
     return endpoints
+
+
+def _zenoh_file(sec: Section) -> Path | None:
+    """`telemetry.zenoh_config`: a Zenoh json5 file, relative to the config file; read (and so checked)
+    now, so a bad one stops the start rather than the first publish."""
+    if not sec.has("zenoh_config") or sec.raw("zenoh_config") is None:
+        return None
+    path = Path(sec.string("zenoh_config"))
+    if not path.is_absolute():
+        path = sec.file.parent / path
+    if not path.is_file():
+        raise sec.error("zenoh_config", f"{path}: file not found")
+    from .telemetry.zenoh_session import read_zenoh_file
+
+    read_zenoh_file(path)
+    return path
 
 
 def _check_command_pair(roles: Mapping[str, RoleSignal], db: cantools.database.can.Database,

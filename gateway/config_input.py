@@ -15,6 +15,7 @@ message formats a whole value: `shown()` cuts it at MAX_SHOWN_CHARS (a formatted
 
 from __future__ import annotations
 
+import difflib
 import math
 from pathlib import Path
 from typing import Any
@@ -152,6 +153,12 @@ class Section:
         self.asked[name] = None
         self.seen.add(name)
         if name not in self.data:
+            # `kpp:` for `kp:` is a typo of a known key, not a missing one: name what was written
+            strays = [str(k) for k in self.data if k not in self.seen and k not in self.asked]
+            close = difflib.get_close_matches(name, strays, n=1, cutoff=0.6)
+            if close:
+                raise UserError(f"{self.file}: {self.key(close[0][:MAX_SHOWN_CHARS])}: unknown key "
+                                f"(did you mean {name}?)")
             raise UserError(f"{self.file}: {self.key(name)}: required key missing")
         return self.data[name]
 

@@ -351,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
     from .config import StateConfig, load_config
     from .learn.canlog import resolve_channels
     from .learn.logfile import read_log_frames, sorted_channels
-    from .sim.logs import check_output
+    from .outputs import check_output
 
     if args.realtime and args.telemetry is not None:
         raise UserError("--telemetry is lockstep's (in --realtime the gateway under test publishes its own)")

@@ -9,6 +9,8 @@ interfaces named planner/vehicle, cut logs, the no-overwrite rule and `record` s
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 import time
 
 import can
@@ -160,3 +162,32 @@ def test_record_that_sees_no_frame_warns_and_fails(tmp_path, capsys):
 def test_bad_log_start_is_one_line(tmp_path, capsys):
     assert main(["sim", "--duration", "0.2", "--log", str(tmp_path / "x.log"), "--log-start", "yesterday"]) == 2
     assert "--log-start" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils' log2asc is not installed")
+def test_can_utils_log2asc_of_a_sim_log_gives_the_same_table(logs, tmp_path, capsys):
+    """The wall-clock stamps make can-utils' log2asc write one header (at t = 0 it repeated the ASC
+    header before every frame of the first second, and `dataset` lost rows)."""
+    converted = tmp_path / "log2asc.asc"
+    subprocess.run(["log2asc", "-I", str(logs[".log"]), "-O", str(converted), "can0", "can1"], check=True,
+                   timeout=60)
+    assert converted.read_text().count("\ndate ") + converted.read_text().startswith("date ") == 1
+    tables = {}
+    for name, path in (("log", logs[".log"]), ("asc", converted)):
+        assert main(["dataset", str(path), "-c", str(DEFAULT_CONFIG), "-o", str(tmp_path / f"{name}.npz")]) == 0
+        tables[name] = np.load(tmp_path / f"{name}.npz")
+    capsys.readouterr()
+    assert len(tables["asc"]["t"]) == len(tables["log"]["t"])
+    for column in ("command_in", "measured_angle", "speed", "valid"):
+        np.testing.assert_allclose(tables["asc"][column], tables["log"][column], atol=1e-9)
+
+
+def test_mf4_without_asammdf_is_one_line_not_a_traceback(logs, tmp_path, config, monkeypatch, capsys):
+    """python-can's MF4 reader and writer need asammdf (an optional package): without it, one line."""
+    import can.io.mf4
+
+    monkeypatch.setattr(can.io.mf4, "asammdf", None)
+    with pytest.raises(UserError, match=r"drive\.mf4: reading \.mf4 needs asammdf"):
+        decode_log(logs[".mf4"], config, roles=["command_in", "measured_angle"])
+    assert main(["sim", "--duration", "0.2", "--log", str(tmp_path / "new.mf4")]) == 2
+    assert "needs asammdf" in capsys.readouterr().err and not (tmp_path / "new.mf4").exists()

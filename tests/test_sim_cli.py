@@ -54,7 +54,10 @@ def test_lookahead_gain_and_tau_reach_the_run(capsys):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--param", "wibble=2"], "bad parameter"),
+    (["--param", "wibble=2"], "not a parameter of scenario dlc"),
+    (["--param", "speed=40"], "speed_kmh=30.0"),
+    (["--param", "speed_kmh=fast"], "expected a number"),
+    (["--plot", "out.jpgx"], "figure format .jpgx unknown"),
     (["--param", "speed_kmh"], "expected KEY=VALUE"),
     (["--log", "/nonexistent-dir/x.blf"], "does not exist"),
     (["--log", "x.pcap"], "log format .pcap unknown"),

@@ -62,7 +62,7 @@ def test_a_bad_config_is_exit_2_and_one_line_for_python_m(tmp_path):
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert proc.stderr == f"echo: error: {config}: telemetry.vehicle: unknown key (known: mode, enabled, vehicle_id, " \
-                          f"key_prefix, listen, connect, multicast_scouting, status_period_s, required)\n"
+                          f"key_prefix, listen, connect, multicast_scouting, status_period_s, required, zenoh_config)\n"
 
 
 def test_dbw_gateway_telemetry_status_answers(rig, capsys):

@@ -52,7 +52,7 @@ class Target:
 
 def add_connection_args(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("connection")
-    group.add_argument("--connect", action="append", metavar="ENDPOINT",
+    group.add_argument("--connect", action="append", metavar="ENDPOINT", type=connect_endpoint,
                        help=f"Zenoh endpoint of the gateway or a router (repeatable; default "
                             f"{DEFAULT_ENDPOINT}, or the endpoints of --config)")
     group.add_argument("--config", type=Path, metavar="YAML",
@@ -247,6 +247,16 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("run length (default: until Ctrl-C)")
     group.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds")
     group.add_argument("--count", type=positive_int, metavar="N", help="stop after N records")
+
+
+def connect_endpoint(text: str) -> str:
+    """--connect: a Zenoh endpoint PROTOCOL/HOST:PORT, checked before Zenoh sees it."""
+    from gateway.telemetry.settings import endpoint_problem
+
+    problem = endpoint_problem(text.strip())
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{text!r}: {problem}")
+    return text.strip()
 
 
 def positive_float(text: str) -> float:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gateway.errors import UserError
+from gateway.outputs import check_figure
 
 from . import common
 
@@ -126,8 +127,7 @@ def run(args: argparse.Namespace, err: TextIO | None = None) -> int:
     err = err or sys.stderr
     target = common.resolve_target(args)
     key_expr = target.key(args.key, "cycle")
-    if args.save is not None and not args.save.parent.is_dir():
-        raise UserError(f"{args.save}: directory {args.save.parent} does not exist")
+    check_figure(args.save, "--save")
     duration = args.duration
     if args.save is not None and duration is None and args.count is None:
         duration = DEFAULT_SAVE_DURATION_S

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from ..errors import UserError
@@ -54,6 +55,12 @@ def run(args: argparse.Namespace) -> int:
     from .canlog import decode_log
     from .table import build_table
 
+    output = Path(args.output)
+    if output.suffix != ".npz":
+        raise UserError(f"-o {output}: output must end in .npz")
+    for option, value in (("--period", args.period), ("--max-age", args.max_age)):
+        if not (math.isfinite(value) and value > 0):
+            raise UserError(f"{option} must be > 0 s, got {value}")
     config = load_learn_config(args.config)
     roles = None
     if args.roles:
@@ -68,9 +75,6 @@ def run(args: argparse.Namespace) -> int:
     if table.info["valid_rows"] == 0:
         raise UserError(f"{args.logs[0]}: no row has every signal fresh within {args.max_age} s "
                         f"(check the rates or --max-age)")
-    output = Path(args.output)
-    if output.suffix != ".npz":
-        raise UserError(f"{output}: output must end in .npz")
     table.save_npz(output)
     if args.csv:
         table.save_csv(args.csv)

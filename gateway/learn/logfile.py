@@ -111,7 +111,7 @@ def read_log_frames(path: str | Path, accept_truncated: bool = False) -> LogFram
             if not message.is_error_frame and not message.is_remote_frame:
                 frames.append(message)
     except NotImplementedError as exc:   # python-can without asammdf, for .mf4
-        raise UserError(f"{path}: reading {suffix} needs asammdf (pip install 'dbw-gateway[mf4]'): "
+        raise UserError(f"{path}: reading {suffix} needs asammdf (pip install asammdf): "
                         f"{str(exc).splitlines()[0]}") from None
     except Exception as exc:  # each reader raises its own types on corrupt input
         detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

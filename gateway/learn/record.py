@@ -164,8 +164,8 @@ class BusRecorder:
             raise UserError(f"{self.path}: directory {self.path.parent} does not exist")
         try:
             self.logger = can.Logger(str(self.path))
-        except ValueError as exc:
-            raise UserError(f"{self.path}: {exc}") from None
+        except (ValueError, NotImplementedError) as exc:    # NotImplementedError: .mf4 without asammdf
+            raise UserError(f"{self.path}: {str(exc).splitlines()[0]}") from None
         self.lock = threading.Lock()
         self.drops = DropStats()
         self.channels = {channel: ChannelStats() for channel in buses}

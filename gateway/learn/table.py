@@ -22,6 +22,7 @@ Table I's candidate features and where they come from (SI):
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,9 @@ class AlignedTable:
     @classmethod
     def load_npz(cls, path: str | Path) -> AlignedTable:
         path = Path(path)
+        if path.is_file() and not zipfile.is_zipfile(path):
+            raise UserError(f"{path}: not a dbw-gateway dataset (an .npz from `dbw-gateway dataset LOG ... -o "
+                            f"DATASET.npz`; a CAN log goes there first)")
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["__meta__"]))

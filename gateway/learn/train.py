@@ -48,7 +48,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--tau", default="auto",
                         help="prediction horizon: seconds, a JSON report of `analyze delay` (its tau), or "
                              "'auto' (Fig. 7 minimum of the training data); rounded to a whole number of T")
-    parser.add_argument("--test-fraction", type=float, default=0.3)
+    parser.add_argument("--test-fraction", type=float, default=0.3,
+                        help="share of each valid run held out for the test, in (0, 1) (its last stretch in time)")
     parser.add_argument("--starts", type=int, default=10, help="trainings from random starts per network")
     parser.add_argument("--max-iter", type=int, default=400, help="MLP epochs (adam)")
     parser.add_argument("--lstm-epochs", type=int, default=15, help="LSTM passes over the training set")
@@ -59,7 +60,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="networks to train (the linear and trivial baselines always run)")
     parser.add_argument("--table2-sizes", default=",".join(map(str, TABLE2_SIZES)),
                         help="training-set sizes of Table II (paper: 5989,425); empty to skip Table II")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the training starts (the split is by time)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.set_defaults(func=run)
     return parser

@@ -33,7 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--config", type=Path, default=None,
                         help="gateway YAML: DBC, command roles and (with --realtime) the buses "
                              "(default: the repository's config/gateway.yaml)")
-    parser.add_argument("--scenario", choices=SCENARIO_NAMES, default="dlc")
+    parser.add_argument("--scenario", choices=SCENARIO_NAMES, default="dlc",
+                        help="course: dlc (ISO 3888-1 double lane change), straight, uturn, slopes, rich "
+                             "(random curvature for training data); docs/simulator.md")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="scenario parameter override, e.g. speed_kmh=40 (repeatable)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (same seed = same log)")
@@ -44,7 +46,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--actuator", choices=ACTUATOR_NAMES, default="delay",
                         help="steering actuator: delay (lag + rate limit + backlash), eps (angle-controlled "
                              "EPS position loop), hydraulic (slower, more friction); all after the delay --tau")
-    parser.add_argument("--planner", choices=PLANNER_NAMES, default="pure_pursuit")
+    parser.add_argument("--planner", choices=PLANNER_NAMES, default="pure_pursuit",
+                        help="path tracker that sends the steering command u2")
     parser.add_argument("--setting", type=float, default=None, metavar="X",
                         help="the planner's family parameter: pure pursuit k (s), Stanley gain (1/s)")
     parser.add_argument("--command-hz", type=int, choices=COMMAND_RATES, default=20,
@@ -71,6 +74,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="(real time) be the vehicle only: an external planner sends the commands")
     parser.add_argument("--gateway", choices=("passthrough", "config"), default="passthrough",
                         help="(lockstep) the gateway loop in between: passthrough (no model) or as configured")
+    parser.add_argument("--publish-telemetry", action="store_true",
+                        help="(lockstep) the gateway publishes its telemetry over Zenoh as the config's "
+                             "telemetry section says (records come at simulation speed; a slow subscriber "
+                             "sees the drops counted)")
     parser.set_defaults(func=run)
     return parser
 
@@ -91,13 +98,34 @@ def _parse_value(text: str):
         return text
 
 
-def _scenario_overrides(items: list[str]) -> dict:
+def _scenario_overrides(items: list[str], scenario: str) -> dict:
+    """--param KEY=VALUE pairs, each checked against the scenario builder's own parameters (name and
+    the type of its default), so a typo is one line naming the valid keys before anything runs."""
+    import inspect
+
+    from .scenarios import SCENARIOS
+
+    known = {name: p.default for name, p in inspect.signature(SCENARIOS[scenario]).parameters.items()}
     out = {}
     for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
             raise UserError(f"--param {item!r}: expected KEY=VALUE")
-        out[key.strip()] = _parse_value(value)
+        if key not in known:
+            raise UserError(f"--param {key}: not a parameter of scenario {scenario} "
+                            f"(known: {', '.join(f'{k}={v}' for k, v in known.items())})")
+        value = _parse_value(text)
+        default = known[key]
+        numeric = default is None or (isinstance(default, (int, float)) and not isinstance(default, bool))
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if numeric and not (number or (value is None and default is None)):
+            raise UserError(f"--param {key}={text}: expected a number (default {default})")
+        if number and not math.isfinite(float(value)):
+            raise UserError(f"--param {key}={text}: expected a finite number")
+        if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float):
+            raise UserError(f"--param {key}={text}: expected a whole number (default {default})")
+        out[key] = value
     return out
 
 
@@ -110,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     config_path = args.config or REPO_CONFIG
     if not Path(config_path).exists():
         raise UserError(f"{config_path}: config file not found")
-    overrides = {**scenario_params(args.vehicle, args.scenario), **_scenario_overrides(args.param)}
+    overrides = {**scenario_params(args.vehicle, args.scenario), **_scenario_overrides(args.param, args.scenario)}
     scenario = get_scenario(args.scenario, **overrides)
     check_outputs(args)
     log_start_s = parse_log_start(args.log_start)
@@ -140,11 +168,17 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.no_planner:
             raise UserError("--no-planner needs --realtime (in lockstep there is no one else to steer)")
+        publishers: list = []
         factory = None
-        if args.gateway == "config":
-            factory = _configured_gateway_factory(config_path)
-        result = run_lockstep(scenario, settings, gateway_factory=factory, log_path=args.log,
-                              trajectory_path=args.trajectory, log_start_s=log_start_s)
+        if args.gateway == "config" or args.publish_telemetry:
+            factory = _configured_gateway_factory(config_path, model=args.gateway == "config",
+                                                  publishers=publishers if args.publish_telemetry else None)
+        try:
+            result = run_lockstep(scenario, settings, gateway_factory=factory, log_path=args.log,
+                                  trajectory_path=args.trajectory, log_start_s=log_start_s)
+        finally:
+            for publisher in publishers:
+                publisher.close()
     if args.plot is not None:
         from .plot import plot_run
 
@@ -153,26 +187,45 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _configured_gateway_factory(config_path: Path):
+def _configured_gateway_factory(config_path: Path, model: bool = True, publishers: list | None = None):
+    """The gateway of the config (`model`: with its model, else pass-through); with `publishers`, its
+    telemetry publisher too (appended there, for the caller to close after the run)."""
     from ..config import load_config
     from ..loop import build_gateway
 
-    config = load_config(config_path)
+    config = load_config(config_path, validate_model=model)
+    if publishers is not None:
+        if not config.telemetry.enabled:
+            raise UserError(f"{config_path}: --publish-telemetry, but telemetry.enabled is false")
+        from ..telemetry.zenoh_session import zenoh_config
+
+        telemetry = config.telemetry
+        zenoh_config(telemetry.mode, telemetry.listen, telemetry.connect, telemetry.multicast_scouting,
+                     telemetry.zenoh_config)     # a bad endpoint or file fails before the run
 
     def factory(planner_bus, vehicle_bus, clock):
-        return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
+        gateway = build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
+        if publishers is not None:
+            from ..telemetry.publisher import make_telemetry
+
+            publisher = make_telemetry(config.telemetry, status_provider=gateway.status)
+            publishers.append(publisher)
+            gateway.telemetry = publisher
+        return gateway
 
     return factory
 
 
 def check_outputs(args: argparse.Namespace) -> None:
     """Every output path is checked before the run: folder present, suffix known, no silent overwrite."""
-    from .logs import check_log_suffix, check_output
+    from ..outputs import check_figure, check_output
+    from .logs import check_log_suffix
 
     if args.log is not None:
         check_log_suffix(args.log)
     for option, path in (("--log", args.log), ("--trajectory", args.trajectory), ("--plot", args.plot)):
         check_output(path, args.overwrite, option)
+    check_figure(args.plot, "--plot")
 
 
 def _run_realtime(config_path: Path, scenario, settings, args, log_start_s: float):

@@ -34,16 +34,6 @@ CHANNELLESS_SUFFIXES = (".csv",)     # python-can formats that store no channel
 LOG_START_DIGITS = 3                 # the log start is rounded to 1 ms (an ASC header's resolution)
 
 
-def check_output(path: Path | None, overwrite: bool, option: str) -> None:
-    """Refuse, before any work, an output whose folder is missing or that exists (unless `overwrite`)."""
-    if path is None:
-        return
-    if not path.parent.exists():
-        raise UserError(f"{option} {path}: directory {path.parent} does not exist")
-    if path.exists() and not overwrite:
-        raise UserError(f"{option} {path}: file exists (give --overwrite to replace it)")
-
-
 def check_log_suffix(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in SUPPORTED_SUFFIXES:
@@ -81,7 +71,11 @@ class SimCanLog:
             # python-can's ASC header is local time; so is the start stamp (datetime.fromtimestamp)
             self.writer: can.Listener = _StartStampedASCWriter(path, datetime.fromtimestamp(self.start_s))
         else:
-            self.writer = can.Logger(path)
+            try:
+                self.writer = can.Logger(path)
+            except NotImplementedError as exc:   # python-can without asammdf, for .mf4
+                raise UserError(f"--log {path}: writing {suffix} needs asammdf (pip install asammdf): "
+                                f"{str(exc).splitlines()[0]}") from None
 
     def on_message_received(self, msg: can.Message) -> None:
         if self.channelless:

@@ -102,7 +102,7 @@ class TelemetryPublisher:
         self._provider_failed = False
 
         self._session = open_session(settings.mode, settings.listen, settings.connect,
-                                     settings.multicast_scouting)
+                                     settings.multicast_scouting, settings.zenoh_config)
         try:
             json_enc = zenoh.Encoding.APPLICATION_JSON
             self._cycle_pub = self._session.declare_publisher(
