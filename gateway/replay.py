@@ -30,6 +30,7 @@ import csv
 import dataclasses
 import json
 import math
+import sys
 import threading
 import time
 import uuid
@@ -44,6 +45,7 @@ from .errors import UserError
 
 # realtime: how long after the last played frame the gateway's last outputs are still waited for
 REALTIME_DRAIN_S = 0.2
+NOTHING_BACK_EXIT = 1      # the replay ran but the gateway sent nothing: a failure for scripts
 COMPARE_COLUMNS = ("t", "u2", "u_sent", "u_replay", "difference", "mode", "reason")
 
 
@@ -381,6 +383,10 @@ def run(args: argparse.Namespace) -> int:
     write_compare_csv(result.rows, args.output)
     print(json.dumps({"output": str(args.output), "mode": "realtime" if args.realtime else "lockstep",
                       **result.summary()}, sort_keys=True))
+    if result.outputs == 0:
+        print("dbw-gateway replay: warning: no command came back on the vehicle bus"
+              + (" (is `dbw-gateway run` between the config's buses?)" if args.realtime else ""), file=sys.stderr)
+        return NOTHING_BACK_EXIT
     return 0
 
 

@@ -180,3 +180,36 @@ def test_run_logs_start_reload_and_stop_without_v(tmp_path):
     assert any(line.startswith("INFO gateway.daemon: running: planner") for line in lines), lines
     assert any("INFO gateway.daemon: stopped" in line for line in lines), lines
     assert not any(line[:4].isdigit() for line in lines)        # no asctime under the journal
+
+
+def test_python_m_tools_has_the_same_one_line_errors():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "tools.echo", "--connect", "tcp/127.0.0.1:99999"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "--connect" in proc.stderr and "1..65535" in proc.stderr
+
+
+def test_a_tool_takes_the_zenoh_file_but_keeps_its_own_endpoints(tmp_path):
+    """A tool reading the gateway's json5 (its TLS, its credentials) must not listen where the gateway does."""
+    import argparse
+
+    from tools import common
+
+    port = free_port()
+    zfile = tmp_path / "fleet.json5"
+    zfile.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }}, '
+                     '  transport: { link: { tx: { lease: 12000 } } } }')
+    data = _config_with_telemetry(tmp_path, zenoh_config="fleet.json5", listen=[f"tcp/127.0.0.1:{port}"])
+    config = write_config(tmp_path / "gw.yaml", data)
+    parser = argparse.ArgumentParser()
+    common.add_connection_args(parser)
+    target = common.resolve_target(parser.parse_args(["--config", str(config)]))
+    assert target.zenoh_config == zfile and target.connect == (f"tcp/127.0.0.1:{port}",)
+    conf = zenoh_config(target.mode, [], target.connect, target.multicast_scouting, target.zenoh_config,
+                        own_endpoints=True)
+    assert json.loads(conf.get_json("listen/endpoints")) == []
+    assert json.loads(conf.get_json("connect/endpoints")) == [f"tcp/127.0.0.1:{port}"]
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 12000

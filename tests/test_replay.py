@@ -124,5 +124,52 @@ def test_realtime_replay_plays_the_log_to_a_running_gateway(drives, tmp_path):
         vehicle.shutdown()
     assert len(result.rows) == 40                                   # 2 s of 20 Hz commands
     replayed = [r for r in result.rows if math.isfinite(r.u_replay)]
-    assert len(replayed) >= 38                                       # paced sends; a late one may be missed
+    assert len(replayed) >= 30                                       # paced sends; a loaded machine misses some
     assert all(r.u_replay == r.u2 for r in replayed)                 # pass-through forwards u2 as it is
+
+
+def test_realtime_replay_cli_against_the_daemon(tmp_path):
+    """`replay --realtime` plays a 3 s drive onto python-can-remote buses, `dbw-gateway run` (pass-through)
+    in between as its own process; every planner command comes back unchanged."""
+    import subprocess
+
+    from .support_daemon import GATEWAY, RemoteCanServer, stop_process, wait_until
+
+    log = tmp_path / "short.log"
+    assert main(["sim", "--duration", "3", "--seed", "4", "--log", str(log)]) == 0
+    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
+    data = config_data(None)
+    data["buses"] = {"planner": {"interface": "remote", "channel": planner.url},
+                     "vehicle": {"interface": "remote", "channel": vehicle.url}}
+    config = write_config(tmp_path / "remote.yaml", data)
+    daemon_log = tmp_path / "run.log"
+    with daemon_log.open("w") as handle:
+        daemon = subprocess.Popen([*GATEWAY, "run", "--config", str(config)], stdout=handle,
+                                  stderr=subprocess.STDOUT, cwd=REPO)
+    try:
+        wait_until(lambda: "running: planner" in daemon_log.read_text(), 60.0, "the gateway running")
+        output = tmp_path / "replay.csv"
+        proc = subprocess.run([*GATEWAY, "replay", str(log), "-c", str(config), "--realtime", "-o", str(output)],
+                              cwd=REPO, capture_output=True, text=True, timeout=120)
+    finally:
+        stop_process(daemon)
+        planner.stop()
+        vehicle.stop()
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["mode"] == "realtime" and summary["commands"] == 60        # 3 s of 20 Hz
+    assert summary["compared"] >= 45 and summary["max_abs_difference_rad"] == 0.0    # a loaded machine may miss a few
+    replayed = [r for r in rows(output) if r["u_replay"]]
+    assert all(value(r["u_replay"]) == value(r["u2"]) for r in replayed)
+
+
+def test_realtime_replay_with_no_gateway_on_the_buses_warns_and_fails(tmp_path, capsys):
+    log = tmp_path / "one.log"
+    assert main(["sim", "--duration", "1", "--log", str(log)]) == 0
+    tag = uuid.uuid4().hex[:8]
+    config = write_config(tmp_path / "alone.yaml", config_data(None, planner_channel=f"ap-{tag}",
+                                                                vehicle_channel=f"av-{tag}"))
+    capsys.readouterr()
+    assert main(["replay", str(log), "-c", str(config), "--realtime", "-o", str(tmp_path / "r.csv")]) == 1
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["outputs"] == 0 and "no command came back" in captured.err

@@ -39,6 +39,7 @@ class Target:
     multicast_scouting: bool = False
     key_prefix: str = "dbw"
     vehicle_id: str = "sim"
+    zenoh_config: Path | None = None      # Zenoh json5 file (TLS, credentials); endpoints stay the tool's
 
     @property
     def base_key(self) -> str:
@@ -61,6 +62,10 @@ def add_connection_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--vehicle", metavar="ID", help="vehicle id (default: config's, else 'sim')")
     group.add_argument("--mode", choices=("peer", "client"), help="Zenoh session mode (default peer)")
     group.add_argument("--scout", action="store_true", help="enable Zenoh multicast scouting (off by default)")
+    group.add_argument("--zenoh-config", type=Path, metavar="JSON5",
+                       help="Zenoh json5 config for TLS or credentials (default: --config's "
+                            "telemetry.zenoh_config, else none); the tool still listens nowhere and connects "
+                            "to --connect")
 
 
 def local_endpoint(endpoint: str) -> str:
@@ -91,13 +96,15 @@ def resolve_target(args: argparse.Namespace) -> Target:
         multicast_scouting=bool(args.scout),
         key_prefix=args.prefix or (settings.key_prefix if settings else "dbw"),
         vehicle_id=args.vehicle or (settings.vehicle_id if settings else "sim"),
+        zenoh_config=args.zenoh_config or (settings.zenoh_config if settings else None),
     )
 
 
 def open_tool_session(target: Target):
     """A Zenoh session that listens nowhere and connects to the target's endpoints."""
     from gateway.telemetry.zenoh_session import open_session
-    return open_session(target.mode, [], target.connect, target.multicast_scouting)
+    return open_session(target.mode, [], target.connect, target.multicast_scouting, target.zenoh_config,
+                        own_endpoints=True)
 
 
 # ------------------------------------------------------------------------------ reading records
@@ -315,7 +322,9 @@ def silence_broken_stdout(out: TextIO) -> None:
 def tool_main(name: str, configure: Callable[[argparse.ArgumentParser], None],
               run: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None) -> int:
     """`python -m tools.<name>`: parse, run, a UserError is one line and exit 2."""
-    parser = argparse.ArgumentParser(prog=f"python -m tools.{name}")
+    from gateway.cli import DefaultsHelpFormatter, OneLineErrorParser  # the same rules as dbw-gateway's
+
+    parser = OneLineErrorParser(prog=f"python -m tools.{name}", formatter_class=DefaultsHelpFormatter)
     configure(parser)
     args = parser.parse_args(argv)
     try:

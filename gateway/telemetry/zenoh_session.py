@@ -49,9 +49,12 @@ def read_zenoh_file(path: str | Path) -> zenoh.Config:
 
 
 def zenoh_config(mode: str, listen: Sequence[str], connect: Sequence[str],
-                 multicast_scouting: bool = False, config_file: str | Path | None = None) -> zenoh.Config:
+                 multicast_scouting: bool = False, config_file: str | Path | None = None,
+                 own_endpoints: bool = False) -> zenoh.Config:
     """A zenoh.Config with exactly these endpoints (over `config_file`'s own settings, see the module
-    docstring). Raises UserError naming a bad endpoint or an unreadable file."""
+    docstring; `own_endpoints`: these endpoints even where the file names others, for a tool that
+    reads the gateway's file for its TLS or credentials but must not listen where the gateway does).
+    Raises UserError naming a bad endpoint or an unreadable file."""
     if mode not in ("peer", "client"):
         raise UserError(f"telemetry.mode: expected 'peer' or 'client', got {mode!r}")
     conf = zenoh.Config() if config_file is None else read_zenoh_file(config_file)
@@ -65,7 +68,7 @@ def zenoh_config(mode: str, listen: Sequence[str], connect: Sequence[str],
     conf.insert_json5("scouting/gossip/autoconnect", '{router: [], peer: []}')
     conf.insert_json5("scouting/multicast/autoconnect", '{router: [], peer: []}')
     for name, endpoints in (("listen", listen), ("connect", connect)):
-        if not _unset(conf, f"{name}/endpoints"):
+        if not own_endpoints and not _unset(conf, f"{name}/endpoints"):
             continue
         try:
             conf.insert_json5(f"{name}/endpoints", json.dumps(list(endpoints)))
@@ -80,10 +83,11 @@ def zenoh_config(mode: str, listen: Sequence[str], connect: Sequence[str],
 
 
 def open_session(mode: str, listen: Sequence[str], connect: Sequence[str],
-                 multicast_scouting: bool = False, config_file: str | Path | None = None) -> zenoh.Session:
+                 multicast_scouting: bool = False, config_file: str | Path | None = None,
+                 own_endpoints: bool = False) -> zenoh.Session:
     """zenoh.open with our config; a malformed endpoint is a UserError, a port in use (or any other
     reason the session cannot open) `TelemetryUnavailable`."""
-    conf = zenoh_config(mode, listen, connect, multicast_scouting, config_file)
+    conf = zenoh_config(mode, listen, connect, multicast_scouting, config_file, own_endpoints)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
