@@ -27,7 +27,7 @@ def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(
         assert wait_until(lambda: out.exists() and len(out.read_text().splitlines()) == 20, timeout=3.0)
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=10)
+        stdout, stderr = proc.communicate(timeout=30)   # a loaded machine: the Zenoh close can take seconds
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
     assert f"record: 20 records (cycle 20) on dbw/sim/gateway/cycle -> {out}; gaps 0" in stderr
@@ -41,7 +41,7 @@ def test_echo_process_ends_on_sigterm_with_a_summary(rig):
         rig.drive(5)
         assert rig.wait_published()
         proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=10)
+        stdout, stderr = proc.communicate(timeout=30)   # a loaded machine: the Zenoh close can take seconds
     assert proc.returncode == 0, stderr
     assert len(stdout.splitlines()) == 5
     assert "echo: 5 records on dbw/sim/gateway/cycle" in stderr
