@@ -42,10 +42,12 @@ def test_the_link_check_sees_a_broken_link(tmp_path):
     assert broken_links(doc) == ["missing/file.md"]
 
 
-MACHINE_PATH = re.compile(r"(?<![\w.])/(?:tmp|work|root|home|Users)/")
+# a home, a session's work tree, or an interpreter in a scratch venv (a command's own scratch folder,
+# `git worktree add /tmp/before`, is an instruction, not a machine's path)
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|root|home|Users)/|(?<![\w.])/tmp/[\w.-]*venv")
 
 
 def test_no_doc_names_a_path_of_one_machine():
-    """Paths such as /tmp/venv/... or /home/x/... are true on one machine only."""
+    """Paths such as /tmp/venv/bin/python or /home/x/... are true on one machine only."""
     found = {str(d.relative_to(REPO)): MACHINE_PATH.findall(d.read_text(encoding="utf-8")) for d in _docs()}
     assert {k: v for k, v in found.items() if v} == {}
