@@ -3,11 +3,33 @@
 from __future__ import annotations
 
 import socket
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+class FolderNamesAreNotImportNames:
+    """Refuse `import gateway` / `import tools` in the test process.
+
+    The folders install as dbw_gateway and dbw_gateway.tools (pyproject.toml package-dir). pytest puts
+    the checkout on sys.path, where the folder names would import too: a second copy of every module,
+    and a name no installed wheel has. A test or module using one fails here instead.
+    """
+
+    REPLACEMENT = {"gateway": "dbw_gateway", "tools": "dbw_gateway.tools"}
+
+    def find_spec(self, fullname, path=None, target=None):
+        top = fullname.partition(".")[0]
+        if path is None and top in self.REPLACEMENT:
+            raise ModuleNotFoundError(f"import {self.REPLACEMENT[top]}, not {top!r} (the repository folder's "
+                                      f"name; pyproject.toml package-dir)", name=fullname)
+        return None
+
+
+sys.meta_path.insert(0, FolderNamesAreNotImportNames())
 DBC_PATH = REPO / "dbc" / "dbw_steering.dbc"
 DEFAULT_CONFIG = REPO / "config" / "gateway.yaml"
 

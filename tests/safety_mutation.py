@@ -75,6 +75,30 @@ EQUIVALENT: dict[tuple[str, str], str] = {
 }
 
 
+# The scratch copy is laid out as the wheel installs it (pyproject.toml package-dir): mutmut mutates
+# files by path and the tests import dbw_gateway, which must then be the scratch copy's folder (it comes
+# first on sys.path), not the checkout's editable install.
+PACKAGE_FOLDERS = {"gateway/": "dbw_gateway/", "tools/": "dbw_gateway/tools/"}
+DATA_FOLDERS = ("config/", "dbc/", "models/")
+
+
+def scratch_name(name: str) -> str:
+    """Where a repository file sits in the scratch copy."""
+    for folder, package in PACKAGE_FOLDERS.items():
+        if name.startswith(folder):
+            return package + name[len(folder):]
+    return name
+
+
+def scratch_paths(tmp: Path, name: str) -> list[Path]:
+    """The scratch copies of a repository file: data folders both at the top (tests read them there)
+    and inside the package (dbw_gateway.data.*, where importlib.resources finds them)."""
+    paths = [tmp / scratch_name(name)]
+    if name.startswith(DATA_FOLDERS):
+        paths.append(tmp / "dbw_gateway" / "data" / name)
+    return paths
+
+
 def run(module: str) -> tuple[int, list[tuple[str, str]]]:
     path, tests = MODULES[module]
     with tempfile.TemporaryDirectory(prefix=f"mut-{module}-") as tmp:
@@ -82,12 +106,12 @@ def run(module: str) -> tuple[int, list[tuple[str, str]]]:
         for name in files.splitlines():
             src = REPO / name
             if src.is_file():
-                dst = Path(tmp) / name
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(src, dst)
+                for dst in scratch_paths(Path(tmp), name):
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(src, dst)
         with open(Path(tmp) / "pyproject.toml", "a") as f:
-            f.write(f'\n[tool.mutmut]\npaths_to_mutate = ["{path}"]\ntests_dir = {tests!r}\n'
-                    'also_copy = ["dbc", "tests", "gateway", "models", "config"]\n'
+            f.write(f'\n[tool.mutmut]\npaths_to_mutate = ["{scratch_name(path)}"]\ntests_dir = {tests!r}\n'
+                    'also_copy = ["dbc", "tests", "dbw_gateway", "models", "config"]\n'
                     'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'.replace("'", '"'))
         subprocess.run([str(MUTMUT), "run", "--max-children", "2"], cwd=tmp, capture_output=True, text=True)
         results = subprocess.run([str(MUTMUT), "results", "--all", "true"], cwd=tmp, capture_output=True,

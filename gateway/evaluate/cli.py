@@ -6,8 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import UserError
-
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "gateway.yaml"
+from ..resources import DEFAULT_CONFIG
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

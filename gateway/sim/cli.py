@@ -32,7 +32,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "`dbw-gateway run`.")
     parser.add_argument("--config", type=Path, default=None,
                         help="gateway YAML: DBC, command roles and (with --realtime) the buses "
-                             "(default: the repository's config/gateway.yaml)")
+                             "(default: the embedded config/gateway.yaml, shipped in the package)")
     parser.add_argument("--scenario", choices=SCENARIO_NAMES, default="dlc",
                         help="course: dlc (ISO 3888-1 double lane change), straight, uturn, slopes, rich "
                              "(random curvature for training data); docs/simulator.md")

@@ -12,6 +12,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from ..resources import DEFAULT_DBC
 from .ecu import SteeringEcu
 from .frames import SimCodec
 from .params import SimParams
@@ -19,8 +20,6 @@ from .planner import PlannerNode, make_controller
 from .scenarios import Scenario
 from .sensors import ReportSchedule, SensorSuite
 from .vehicle import VehicleModel
-
-DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "dbw_steering.dbc"
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from .. import resources
 from .logs import PLANNER_CHANNEL, VEHICLE_CHANNEL, open_can_log, write_trajectory_csv
 from .plant import Plant, SimSettings, body_corners
 from .scenarios import Scenario
@@ -36,7 +37,7 @@ class PollableGateway(Protocol):
 
 GatewayFactory = Callable[[can.BusABC, can.BusABC, Callable[[], float]], PollableGateway]
 
-REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "gateway.yaml"
+REPO_CONFIG = resources.DEFAULT_CONFIG        # the embedded config (gateway/resources.py)
 _run_ids = itertools.count()
 
 

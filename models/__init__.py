@@ -1,0 +1,1 @@
+"""Installed as dbw_gateway.data.models (pyproject.toml package-dir): the shipped TDNN and the baselines."""
