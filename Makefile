@@ -27,7 +27,7 @@ lint: $(STAMP)
 # this), then mutation testing with mutmut, every survivor explained (about 10 min: not in CI).
 safety-coverage: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider tests/test_checker.py tests/test_safety.py \
-	    tests/test_safety_extra.py --cov=gateway.checker --cov=gateway.safety --cov-branch \
+	    tests/test_safety_extra.py --cov=dbw_gateway.checker --cov=dbw_gateway.safety --cov-branch \
 	    --cov-report=term-missing --cov-fail-under=100
 
 safety: safety-coverage

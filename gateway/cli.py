@@ -25,19 +25,19 @@ from .errors import UserError
 
 # subcommand name -> module that implements it (order = order in --help)
 COMMANDS: dict[str, str] = {
-    "run": "gateway.daemon",
-    "check": "gateway.check",
-    "cangw": "gateway.cangw",
-    "sim": "gateway.sim.cli",
-    "record": "gateway.learn.record",
-    "dataset": "gateway.learn.dataset",
-    "replay": "gateway.replay",
-    "analyze": "gateway.learn.analyze",
-    "train": "gateway.learn.train",
-    "calibrate": "gateway.learn.calibrate",
-    "evaluate": "gateway.evaluate.cli",
-    "demo": "gateway.evaluate.demo",
-    "telemetry": "tools.cli",
+    "run": "dbw_gateway.daemon",
+    "check": "dbw_gateway.check",
+    "cangw": "dbw_gateway.cangw",
+    "sim": "dbw_gateway.sim.cli",
+    "record": "dbw_gateway.learn.record",
+    "dataset": "dbw_gateway.learn.dataset",
+    "replay": "dbw_gateway.replay",
+    "analyze": "dbw_gateway.learn.analyze",
+    "train": "dbw_gateway.learn.train",
+    "calibrate": "dbw_gateway.learn.calibrate",
+    "evaluate": "dbw_gateway.evaluate.cli",
+    "demo": "dbw_gateway.evaluate.demo",
+    "telemetry": "dbw_gateway.tools.cli",
 }
 
 # python-can imports asammdf (and with it sympy and pandas) for its MF4 log format whenever it is

@@ -3,7 +3,7 @@
 Why so strict: the gateway sits between the planner and the steering ECU. A typo that silently
 falls back to a default (a gain, a limit, a signal name) would change what the car does, so every
 key is known, every required key is present, and every problem is one line that names the file and
-the dotted key (`gateway.errors.UserError`, exit 2). Units are in the key names (`*_deg`, `*_deg_s`);
+the dotted key (`dbw_gateway.errors.UserError`, exit 2). Units are in the key names (`*_deg`, `*_deg_s`);
 inside the dataclasses everything is SI (rad, rad/s, m, m/s², s) and the field names say so.
 
 A configured model that is missing, corrupt, unpinned-but-mismatching its sha256, shaped differently
@@ -397,7 +397,7 @@ def _path(base: Path, value: str) -> Path:
 
 
 def _bus(sec: Section) -> BusConfig:
-    import can  # runtime dependency; imported here only to keep `import gateway.config` light
+    import can  # runtime dependency; imported here only to keep `import dbw_gateway.config` light
 
     interface = sec.string("interface")
     if interface not in can.VALID_INTERFACES:

@@ -41,7 +41,7 @@ from .errors import EXIT_INTERNAL, UserError
 from .realtime import apply_from_environment
 from .sdnotify import SystemdNotifier, watchdog_interval_s
 
-log = logging.getLogger("gateway.daemon")
+log = logging.getLogger("dbw_gateway.daemon")
 
 STATUS_PERIOD_S = 1.0       # STATUS= to systemd
 STATUS_LOG_PERIOD_S = 60.0  # one status line in the journal per minute

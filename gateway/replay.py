@@ -3,13 +3,13 @@
     dbw-gateway replay drive.blf -c config/gateway.yaml -o replay.csv --telemetry replay.jsonl
     dbw-gateway replay drive.blf -c config/vehicle.yaml --realtime -o replay.csv   # like canplayer
 
-A log (any python-can format, `gateway.learn.logfile`) holds the planner's commands and the car's
+A log (any python-can format, `dbw_gateway.learn.logfile`) holds the planner's commands and the car's
 reports (the inputs) and the command the car's gateway sent (the output, the command_out frame on the
 vehicle channel). Replay feeds the inputs to a gateway built from CONFIG and writes, per planner
 command, what the gateway would send (`u_replay`) beside what was sent (`u_sent`), with the planner's
 command (`u2`) and the replayed cycle's mode and reason.
 
-* Lockstep (default): the real `GatewayLoop` (gateway.loop.build_gateway, the same wiring as the
+* Lockstep (default): the real `GatewayLoop` (dbw_gateway.loop.build_gateway, the same wiring as the
   daemon) on private python-can virtual buses, polled after every frame, its clock the log's time
   stamps: as fast as the CPU allows and the same result every time. Its telemetry records are
   written as JSON Lines (`--telemetry`), with the envelope the Zenoh publisher adds. The state

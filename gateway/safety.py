@@ -1,6 +1,6 @@
 """The safety gate: the learned correction u1 is only ever a bounded, checked addition to u2.
 
-Three layers, each a small class, combined by `SafetyGate` (used by `gateway.core.GatewayCore`):
+Three layers, each a small class, combined by `SafetyGate` (used by `dbw_gateway.core.GatewayCore`):
 
 1. `InputRangeCheck`: the model is valid only on inputs like those it was trained on (the
    metadata's per-feature input_min/max, widened by INPUT_RANGE_MARGIN of the span).
@@ -83,7 +83,7 @@ _MAX_ROAD_ANGLE_RAD = 0.49 * math.pi
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Configured bounds, SI (the same field names as gateway.config.LimitsConfig)."""
+    """Configured bounds, SI (the same field names as dbw_gateway.config.LimitsConfig)."""
 
     max_correction_rad: float          # |u1|
     max_correction_rate_rad_s: float   # |du1/dt|

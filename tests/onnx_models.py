@@ -18,7 +18,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from gateway.model_meta import METADATA_KEY, ModelMetadata
+from dbw_gateway.model_meta import METADATA_KEY, ModelMetadata
 
 OPSET = 17
 IR_VERSION = 8   # readable by every onnxruntime >= 1.14

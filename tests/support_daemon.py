@@ -19,7 +19,7 @@ import cantools
 
 from tests.support_config import DBC, REPO, config_data, error_model, free_port, write_config
 
-GATEWAY = [sys.executable, "-m", "gateway.cli"]
+GATEWAY = [sys.executable, "-m", "dbw_gateway.cli"]
 CYCLE_S = 0.05
 KP = 0.4
 

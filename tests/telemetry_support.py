@@ -1,6 +1,6 @@
 """A real gateway publishing telemetry, for the telemetry and tools tests.
 
-`GatewayRig` builds the runtime's `GatewayLoop` (gateway.loop.build_gateway) from the repository's
+`GatewayRig` builds the runtime's `GatewayLoop` (dbw_gateway.loop.build_gateway) from the repository's
 config with a real ONNX test model, python-can virtual buses and a real `TelemetryPublisher` on a
 free loopback port; a scripted planner and ECU (cantools-encoded frames) drive it, so every cycle
 record the tools see was made by the real core from real frames.
@@ -21,12 +21,12 @@ import can
 import yaml
 import zenoh
 
-from gateway.config import load_config
-from gateway.loop import build_gateway
-from gateway.telemetry import schema
-from gateway.telemetry.publisher import TelemetryPublisher
-from gateway.telemetry.settings import TelemetrySettings
-from gateway.telemetry.zenoh_session import open_session
+from dbw_gateway.config import load_config
+from dbw_gateway.loop import build_gateway
+from dbw_gateway.telemetry import schema
+from dbw_gateway.telemetry.publisher import TelemetryPublisher
+from dbw_gateway.telemetry.settings import TelemetrySettings
+from dbw_gateway.telemetry.zenoh_session import open_session
 from tests.onnx_models import write_mlp_model
 from tests.support_config import REPO, free_port
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from gateway.adaptation import (
+from dbw_gateway.adaptation import (
     CALM,
     G_MIN,
     LATERAL,
@@ -24,8 +24,8 @@ from gateway.adaptation import (
     GainAdaptation,
     LoopSupervisor,
 )
-from gateway.core import GridObservation
-from gateway.guard import StabilityGuard
+from dbw_gateway.core import GridObservation
+from dbw_gateway.guard import StabilityGuard
 
 T = 0.05
 L, RATIO, V = 2.85, 14.8, 8.3
@@ -239,8 +239,8 @@ def test_supervisor_state_survives_a_restart_through_json():
 # ---------------------------------------------------------------------------------------- config
 
 def test_config_sections_load_with_defaults_and_reject_bad_keys(tmp_path):
-    from gateway.config import load_config
-    from gateway.errors import UserError
+    from dbw_gateway.config import load_config
+    from dbw_gateway.errors import UserError
     from tests.support_config import config_data, write_config
 
     data = config_data(None)

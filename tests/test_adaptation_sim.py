@@ -11,19 +11,19 @@ from pathlib import Path
 
 import pytest
 
-from gateway.adaptation import AdaptationSettings
-from gateway.config import load_config
-from gateway.evaluate.metrics import run_metrics
-from gateway.evaluate.runner import Case, RecordCollector, Variant, sim_inputs, variant_config
-from gateway.guard import (
+from dbw_gateway.adaptation import AdaptationSettings
+from dbw_gateway.config import load_config
+from dbw_gateway.evaluate.metrics import run_metrics
+from dbw_gateway.evaluate.runner import Case, RecordCollector, Variant, sim_inputs, variant_config
+from dbw_gateway.guard import (
     DEFAULT_HALF_PERIOD_MAX_S,
     SWING_AMPLITUDE_MIN_RAD,
     SWING_HYSTERESIS_RAD,
     GuardSettings,
     SwingTracker,
 )
-from gateway.loop import GatewayLoop
-from gateway.wiring import build_wiring
+from dbw_gateway.loop import GatewayLoop
+from dbw_gateway.wiring import build_wiring
 from tests.conftest import DEFAULT_CONFIG, REPO
 
 MODEL = REPO / "models" / "tdnn_default.onnx"
@@ -42,7 +42,7 @@ def _config(*, kp: float | None = None, adaptation: AdaptationSettings = ADAPT, 
 
 
 def _drive(case: Case, config, wiring, offset: float = 0.0):
-    from gateway.sim.runner import run_lockstep
+    from dbw_gateway.sim.runner import run_lockstep
 
     collector = RecordCollector()
 
@@ -184,7 +184,7 @@ def test_with_the_planners_lateral_error_g_follows_what_the_delay_explains(tmp_p
 
 
 def _drive_with(case: Case, config, wiring, config_path: Path, offset: float = 0.0):
-    from gateway.sim.runner import run_lockstep
+    from dbw_gateway.sim.runner import run_lockstep
 
     collector = RecordCollector()
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.cli import main
-from gateway.config import load_config
+from dbw_gateway.cli import main
+from dbw_gateway.config import load_config
 from tests.support_config import config_data, write_config
 
 
@@ -29,7 +29,7 @@ def test_cangw_prints_rules_for_a_split_socketcan_bus(tmp_path: Path, capsys) ->
 
 
 def test_cangw_excludes_each_command_id_in_its_direction(tmp_path: Path) -> None:
-    from gateway.cangw import rules
+    from dbw_gateway.cangw import rules
     path = _socketcan_config(tmp_path, command_out={"message": "SteeringCmd", "signal": "SCMD"},
                              command_in={"message": "SteeringCmdPlanner", "signal": "SCMD"})
     planner_to_vehicle, vehicle_to_planner = rules(load_config(path, validate_model=False))

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.cli import main
-from gateway.config import load_config
+from dbw_gateway.cli import main
+from dbw_gateway.config import load_config
 from tests.support_config import REPO, config_data, make_model, write_config
 
 
@@ -52,7 +52,7 @@ def test_cli_process_exits_2_without_traceback(tmp_path: Path, good: dict, comma
     good["roles"]["speed"]["signal"] = "SPEEED"
     path = write_config(tmp_path / "gw.yaml", good)
     argv = [str(path)] if command == "check" else ["--config", str(path)]
-    proc = subprocess.run([sys.executable, "-m", "gateway.cli", command, *argv],
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", command, *argv],
                           capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

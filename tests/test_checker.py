@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import checker as checker_module
-from gateway.checker import LATCH_S, CheckerLimits, OutputChecker
+from dbw_gateway import checker as checker_module
+from dbw_gateway.checker import LATCH_S, CheckerLimits, OutputChecker
 from tests.conftest import DBC_PATH
 
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)

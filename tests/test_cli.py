@@ -12,18 +12,18 @@ from pathlib import Path
 
 import pytest
 
-from gateway import cli
+from dbw_gateway import cli
 from tests.support_config import REPO, config_data, error_model, write_config
 from tests.support_daemon import NotifyListener, wait_until
 
 # Packages the vehicle's daemon must never load: they are the simulator, training, evaluation and
 # the telemetry subscriber tools (and what they pull in).
-FORBIDDEN_PREFIXES = ("gateway.sim", "gateway.learn", "gateway.evaluate", "tools")
+FORBIDDEN_PREFIXES = ("dbw_gateway.sim", "dbw_gateway.learn", "dbw_gateway.evaluate", "dbw_gateway.tools")
 
 # The child runs the real CLI `run` in its main thread; SIGUSR1 makes it write its sys.modules.
 CHILD = textwrap.dedent("""
     import json, signal, sys
-    from gateway import cli
+    from dbw_gateway import cli
 
     def dump(signum, frame):
         with open(sys.argv[1], "w") as f:
@@ -61,7 +61,7 @@ def test_run_imports_no_simulator_learning_evaluation_or_tools_module(tmp_path: 
             proc.wait()
         listener.close()
     modules = json.loads(out.read_text())
-    assert "gateway.daemon" in modules and "gateway.loop" in modules and "onnxruntime" in modules
+    assert "dbw_gateway.daemon" in modules and "dbw_gateway.loop" in modules and "onnxruntime" in modules
     assert _forbidden(modules) == []
 
 
@@ -77,7 +77,7 @@ def test_only_the_named_command_module_is_imported() -> None:
 
 
 def test_a_command_whose_module_fails_to_import_is_an_error(monkeypatch, capsys) -> None:
-    monkeypatch.setitem(cli.COMMANDS, "broken", "gateway.no_such_module")
+    monkeypatch.setitem(cli.COMMANDS, "broken", "dbw_gateway.no_such_module")
     assert cli.main(["broken"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("dbw-gateway broken: error:") and "no_such_module" in err[0]

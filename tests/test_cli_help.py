@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from gateway.cli import COMMANDS, all_parsers, build_parser
+from dbw_gateway.cli import COMMANDS, all_parsers, build_parser
 
 # the evaluation's commands are the lead's (gateway/evaluate/**): checked for help text there
 NOT_HERE = ("evaluate", "demo")

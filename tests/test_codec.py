@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import FrameError, RoleCodec, fit_payload, used_length
-from gateway.errors import UserError
+from dbw_gateway.codec import FrameError, RoleCodec, fit_payload, used_length
+from dbw_gateway.errors import UserError
 
 DEG = math.pi / 180.0
 
@@ -336,7 +336,7 @@ def test_property_report_decode_equals_full_cantools_decode(codec, db, payload, 
 
 
 def codec_factor(db, role: str) -> float:
-    from gateway.roles import resolve_role
+    from dbw_gateway.roles import resolve_role
     message, signal = ROLES[role]
     return resolve_role(db, role, message, signal).si_factor
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from gateway.compensator import PiPdCompensator
+from dbw_gateway.compensator import PiPdCompensator
 
 KP, KI, KD, T = 0.5, 2.0, 0.1, 0.05
 W0 = math.radians(2.0)          # 0.0349 rad/s

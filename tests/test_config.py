@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.config import load_config
-from gateway.errors import UserError
+from dbw_gateway.config import load_config
+from dbw_gateway.errors import UserError
 from tests.support_config import (  # noqa: F401 - old import path, until every branch uses tests.support_config
     DBC,
     EXAMPLE,

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from gateway.config_input import MAX_CONFIG_BYTES, MAX_DEPTH, MAX_NODES, MAX_SHOWN_CHARS, read_yaml, shown
-from gateway.errors import UserError
+from dbw_gateway.config_input import MAX_CONFIG_BYTES, MAX_DEPTH, MAX_NODES, MAX_SHOWN_CHARS, read_yaml, shown
+from dbw_gateway.errors import UserError
 from tests.test_config import REPO, config_data, error_model, write_config
 
-GATEWAY = [sys.executable, "-m", "gateway.cli"]
+GATEWAY = [sys.executable, "-m", "dbw_gateway.cli"]
 
 
 def alias_bomb(levels: int = 8, fan: int = 9) -> str:

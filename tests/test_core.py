@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from gateway.compensator import PiPdCompensator
-from gateway.core import REASONS, GatewayCore
-from gateway.errors import UserError
-from gateway.model_meta import feature_roles
-from gateway.predictor import load_predictor
-from gateway.safety import SafetyLimits
-from gateway.telemetry.schema import CYCLE_FIELDS
+from dbw_gateway.compensator import PiPdCompensator
+from dbw_gateway.core import REASONS, GatewayCore
+from dbw_gateway.errors import UserError
+from dbw_gateway.model_meta import feature_roles
+from dbw_gateway.predictor import load_predictor
+from dbw_gateway.safety import SafetyLimits
+from dbw_gateway.telemetry.schema import CYCLE_FIELDS
 from tests.onnx_models import linear_model, make_metadata
 
 DEG = math.pi / 180.0

@@ -8,9 +8,9 @@ import random
 
 import pytest
 
-from gateway.compensator import PiPdCompensator
-from gateway.core import GatewayCore, GridObservation
-from gateway.safety import SafetyLimits
+from dbw_gateway.compensator import PiPdCompensator
+from dbw_gateway.core import GatewayCore, GridObservation
+from dbw_gateway.safety import SafetyLimits
 from tests.test_core import DEG, KP, LIMITS, RATIO, ROLES, W0, L, T, error_model, report
 
 
@@ -251,7 +251,7 @@ def test_planner_lateral_error_is_stored_like_any_report_role(tmp_path):
 
 
 def test_planner_lateral_error_is_a_known_optional_role():
-    from gateway.roles import OPTIONAL_ROLES
+    from dbw_gateway.roles import OPTIONAL_ROLES
     assert "planner_lateral_error" in OPTIONAL_ROLES
 
 
@@ -308,7 +308,7 @@ def test_mode_off_is_disabled_and_set_mode_checks_its_word(tmp_path):
 
 
 def test_online_verdict_is_a_counted_passthrough_reason(tmp_path):
-    from gateway.online import DelayEstimate
+    from dbw_gateway.online import DelayEstimate
     core = make(error_model(tmp_path, taps=1), ki=0.0, kd=0.0)
     for k in range(3):
         report(core, k * T, angle=0.0, speed=3.0)

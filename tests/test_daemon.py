@@ -237,9 +237,9 @@ def test_telemetry_that_cannot_open_does_not_stop_steering_when_not_required(tmp
 def test_reload_refuses_bus_and_telemetry_changes(tmp_path: Path) -> None:
     import dataclasses
 
-    from gateway.config import BusConfig, load_config
-    from gateway.daemon import _check_reloadable
-    from gateway.errors import UserError
+    from dbw_gateway.config import BusConfig, load_config
+    from dbw_gateway.daemon import _check_reloadable
+    from dbw_gateway.errors import UserError
     old = load_config(write_config(tmp_path / "gw.yaml", config_data(error_model(tmp_path))))
     _check_reloadable(old, dataclasses.replace(old, compensator=dataclasses.replace(old.compensator, kp=0.1)))
     with pytest.raises(UserError, match="buses: changed"):
@@ -250,7 +250,7 @@ def test_reload_refuses_bus_and_telemetry_changes(tmp_path: Path) -> None:
 
 
 def test_status_line_names_the_most_frequent_passthrough_reason() -> None:
-    from gateway.daemon import status_line
+    from dbw_gateway.daemon import status_line
     status = {"frames_in": 10, "frames_out": 4, "frames_forwarded": 6, "frames_bad": 0, "compensated": 1,
               "cycles": 4, "model_id": "tdnn-abc", "passthrough": {"stale_reports": 0, "warming_up": 3}}
     assert status_line(status) == ("in 10 out 4 fwd 6 bad 0 compensated 1/4 passthrough-top warming_up "

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gateway.telemetry import schema
-from gateway.telemetry.zenoh_session import open_session
+from dbw_gateway.telemetry import schema
+from dbw_gateway.telemetry.zenoh_session import open_session
 from tests.support_config import free_port
 from tests.support_daemon import (
     Drive,

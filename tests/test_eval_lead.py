@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.config import validate_model_file
-from gateway.evaluate.lead import lead_coefficients, write_lead_model
-from gateway.predictor import OnnxPredictor
+from dbw_gateway.config import validate_model_file
+from dbw_gateway.evaluate.lead import lead_coefficients, write_lead_model
+from dbw_gateway.predictor import OnnxPredictor
 
 
 def test_three_tap_coefficients_by_hand():

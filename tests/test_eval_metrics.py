@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.evaluate import metrics
+from dbw_gateway.evaluate import metrics
 
 
 def test_rms_and_rate():

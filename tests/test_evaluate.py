@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from gateway.adaptation import AdaptationSettings
-from gateway.config import load_config
-from gateway.evaluate import protocol
-from gateway.evaluate.runner import Case, Variant, run_variant
-from gateway.evaluate.verdict import VERDICTS
+from dbw_gateway.adaptation import AdaptationSettings
+from dbw_gateway.config import load_config
+from dbw_gateway.evaluate import protocol
+from dbw_gateway.evaluate.runner import Case, Variant, run_variant
+from dbw_gateway.evaluate.verdict import VERDICTS
 from tests.conftest import DEFAULT_CONFIG, REPO
 
 MODEL = REPO / "models" / "tdnn_default.onnx"
@@ -26,7 +26,7 @@ PRECHOSEN_SEED = 7
 
 
 def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], cwd=cwd, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "dbw_gateway.cli", *args], cwd=cwd, capture_output=True,
                           text=True, timeout=300)
 
 
@@ -140,7 +140,7 @@ def test_drives_refuse_tuning_seeds(tmp_path):
 
 
 def test_road_seed_picks_the_generated_road():
-    from gateway.evaluate.runner import sim_inputs
+    from dbw_gateway.evaluate.runner import sim_inputs
 
     a, _ = sim_inputs(Case(scenario="rich", road_seed=21), DEFAULT_CONFIG)
     b, _ = sim_inputs(Case(scenario="rich", road_seed=22), DEFAULT_CONFIG)
@@ -150,8 +150,8 @@ def test_road_seed_picks_the_generated_road():
 
 def test_accel_band_tuning_picks_the_least_restrictive_admissible_band(monkeypatch):
     """The selection rule of `evaluate tune`'s speed-change step, on one sweep case and one tuning seed."""
-    from gateway.config import load_config
-    from gateway.evaluate import tuning
+    from dbw_gateway.config import load_config
+    from dbw_gateway.evaluate import tuning
 
     monkeypatch.setattr(protocol, "SWEEP_SPEEDS_KMH", (45.0,))
     monkeypatch.setattr(protocol, "SWEEP_DELAYS_S", (0.1,))

@@ -13,10 +13,10 @@ import sys
 
 import pytest
 
-from gateway.evaluate import family_design as design
-from gateway.evaluate.campaign import run_campaign
-from gateway.evaluate.runner import Case, Variant
-from gateway.evaluate.verdict import VERDICTS, count, verdict
+from dbw_gateway.evaluate import family_design as design
+from dbw_gateway.evaluate.campaign import run_campaign
+from dbw_gateway.evaluate.runner import Case, Variant
+from dbw_gateway.evaluate.verdict import VERDICTS, count, verdict
 from tests.conftest import DEFAULT_CONFIG, REPO
 
 MODEL = REPO / "models" / "tdnn_default.onnx"
@@ -73,18 +73,18 @@ def _full_gain_config():
     """The shipped config with g = 1 from the first cycle (no gain adaptation, where the checkout has it)."""
     from dataclasses import fields, replace
 
-    from gateway.config import load_config
+    from dbw_gateway.config import load_config
 
     base = load_config(DEFAULT_CONFIG)
     if "adaptation" in {f.name for f in fields(base)}:
-        from gateway.adaptation import AdaptationSettings
+        from dbw_gateway.adaptation import AdaptationSettings
 
         base = replace(base, adaptation=AdaptationSettings(enabled=False))
     return base
 
 
 def test_warmup_runs_in_the_same_core_with_time_going_forward():
-    from gateway.evaluate import warmup
+    from dbw_gateway.evaluate import warmup
 
     base = _full_gain_config()
     case = Case(scenario="dlc", speed_kmh=30.0, seed=SEED, lookahead_gain_s=0.3)
@@ -111,8 +111,8 @@ def test_warmup_runs_in_the_same_core_with_time_going_forward():
 
 def test_one_warmup_then_forked_runs_equal_a_warmup_before_each_run():
     """The shared warm-up (forked copies of the warmed-up gateway) is exact: same as driving it again."""
-    from gateway.config import load_config
-    from gateway.evaluate import warmup
+    from dbw_gateway.config import load_config
+    from dbw_gateway.evaluate import warmup
 
     base = load_config(DEFAULT_CONFIG)   # with the gain adaptation where the checkout has it
     variant = Variant("tdnn", MODEL)
@@ -133,7 +133,7 @@ def test_one_warmup_then_forked_runs_equal_a_warmup_before_each_run():
 def test_one_family_case_end_to_end(tmp_path):
     out = tmp_path / "family"
     proc = subprocess.run(
-        [sys.executable, "-m", "gateway.cli", "evaluate", "family", "--gateways", "shipped", "--limit", "1",
+        [sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--gateways", "shipped", "--limit", "1",
          "--scenarios", "dlc", "--lateral-error", "not-published", "--seeds", str(SEED), "--warmup-s", "20", "--work",
          str(tmp_path / "work"), "-o", str(out), "--no-progress", "-j", "1"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300)
@@ -156,7 +156,7 @@ def test_one_family_case_end_to_end(tmp_path):
 
 
 def test_family_refuses_tuning_seeds(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "gateway.cli", "evaluate", "family", "--seeds", "101", "-o",
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--seeds", "101", "-o",
                            str(tmp_path / "f")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "tuning seeds" in proc.stderr and "Traceback" not in proc.stderr
@@ -176,7 +176,7 @@ def test_campaign_on_a_dask_local_cluster_gives_the_pool_results():
 
 
 def test_unreachable_cluster_is_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "gateway.cli", "evaluate", "headline", "--variants", "original",
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "headline", "--variants", "original",
                            "--seeds", str(SEED), "--lookahead", "0.3", "--cluster", "tcp://127.0.0.1:9",
                            "-o", str(tmp_path / "h")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
@@ -184,7 +184,7 @@ def test_unreachable_cluster_is_one_line(tmp_path):
 
 
 def test_settings_rule_and_own_best_follow_the_protocol():
-    from gateway.evaluate.settings import choose
+    from dbw_gateway.evaluate.settings import choose
 
     rows = [{"setting": 0.2, "cones": 1.8, "max_e": 7.3, "compensated_max_e": 0.10},
             {"setting": 0.3, "cones": 0.0, "max_e": 0.32, "compensated_max_e": 0.11},
@@ -197,7 +197,7 @@ def test_settings_rule_and_own_best_follow_the_protocol():
 
 
 def test_settings_refuse_evaluation_seeds(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "gateway.cli", "evaluate", "settings", "--seeds", "1,101", "-o",
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "settings", "--seeds", "1,101", "-o",
                            str(tmp_path / "s")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "evaluation seeds" in proc.stderr and "Traceback" not in proc.stderr

@@ -522,7 +522,7 @@ def test_a_taken_telemetry_port_stops_the_start_with_exit_4(tmp_path: Path, serv
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         config = gateway_config(tmp_path, planner, vehicle, telemetry_port=taken.getsockname()[1])
-        proc = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--config", str(config)],
+        proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "run", "--config", str(config)],
                               capture_output=True, text=True, timeout=60, env={**os.environ, **_env(notify)})
     assert proc.returncode == 4, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]

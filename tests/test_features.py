@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.features import MAX_FILLED_TAPS, FeatureBuffer
+from dbw_gateway.features import MAX_FILLED_TAPS, FeatureBuffer
 
 T = 0.05
 

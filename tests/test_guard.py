@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from gateway.guard import (
+from dbw_gateway.guard import (
     DEFAULT_CALM_TIME_S,
     GROWTH_RATIO,
     REVERSAL_COUNT_MIN,

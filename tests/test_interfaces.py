@@ -11,10 +11,10 @@ import pytest
 import yaml
 import zenoh
 
-from gateway.cli import main
-from gateway.config import load_config
-from gateway.errors import UserError
-from gateway.telemetry.zenoh_session import zenoh_config
+from dbw_gateway.cli import main
+from dbw_gateway.config import load_config
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry.zenoh_session import zenoh_config
 
 from .support_config import EXAMPLE, REPO, free_port, write_config
 from .telemetry_support import endpoint, wait_until
@@ -165,7 +165,7 @@ def test_run_logs_start_reload_and_stop_without_v(tmp_path):
     config = write_config(tmp_path / "gw.yaml", data)
     log = tmp_path / "run.log"
     with log.open("w") as handle:
-        proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", "--config", str(config)],
+        proc = subprocess.Popen([sys.executable, "-m", "dbw_gateway.cli", "run", "--config", str(config)],
                                 stdout=handle, stderr=subprocess.STDOUT, cwd=REPO,
                                 env={**os.environ, "JOURNAL_STREAM": "8:1234"})
     try:
@@ -177,8 +177,8 @@ def test_run_logs_start_reload_and_stop_without_v(tmp_path):
     finally:
         stop_process(proc)
     lines = log.read_text().splitlines()
-    assert any(line.startswith("INFO gateway.daemon: running: planner") for line in lines), lines
-    assert any("INFO gateway.daemon: stopped" in line for line in lines), lines
+    assert any(line.startswith("INFO dbw_gateway.daemon: running: planner") for line in lines), lines
+    assert any("INFO dbw_gateway.daemon: stopped" in line for line in lines), lines
     assert not any(line[:4].isdigit() for line in lines)        # no asctime under the journal
 
 
@@ -186,7 +186,7 @@ def test_python_m_tools_has_the_same_one_line_errors():
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "tools.echo", "--connect", "tcp/127.0.0.1:99999"], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.echo", "--connect", "tcp/127.0.0.1:99999"], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "--connect" in proc.stderr and "1..65535" in proc.stderr
@@ -196,7 +196,7 @@ def test_a_tool_takes_the_zenoh_file_but_keeps_its_own_endpoints(tmp_path):
     """A tool reading the gateway's json5 (its TLS, its credentials) must not listen where the gateway does."""
     import argparse
 
-    from tools import common
+    from dbw_gateway.tools import common
 
     port = free_port()
     zfile = tmp_path / "fleet.json5"

@@ -14,19 +14,19 @@ import importlib.util
 import numpy as np
 import pytest
 
-from gateway.config import validate_model_file
-from gateway.errors import UserError
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import load_learn_config
-from gateway.learn.export import onnx_predict
-from gateway.learn.metrics import evaluate
-from gateway.learn.shipping import export_network
-from gateway.learn.synthlog import write_synthetic_log
-from gateway.learn.table import build_table
-from gateway.learn.train import add_parser, run, settings_from_args
-from gateway.learn.training import train_all
-from gateway.model_meta import KNOWN_FEATURES
-from gateway.predictor import OnnxPredictor
+from dbw_gateway.config import validate_model_file
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import load_learn_config
+from dbw_gateway.learn.export import onnx_predict
+from dbw_gateway.learn.metrics import evaluate
+from dbw_gateway.learn.shipping import export_network
+from dbw_gateway.learn.synthlog import write_synthetic_log
+from dbw_gateway.learn.table import build_table
+from dbw_gateway.learn.train import add_parser, run, settings_from_args
+from dbw_gateway.learn.training import train_all
+from dbw_gateway.model_meta import KNOWN_FEATURES
+from dbw_gateway.predictor import OnnxPredictor
 
 from .conftest import DBC_PATH, DEFAULT_CONFIG
 

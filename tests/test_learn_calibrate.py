@@ -17,11 +17,11 @@ from pathlib import Path
 
 import pytest
 
-from gateway.errors import UserError
-from gateway.learn.calibrate import calibrate
-from gateway.sim.params import EcuParams, SimParams
-from gateway.sim.runner import run_lockstep, settings_from_config
-from gateway.sim.scenarios import get_scenario
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.calibrate import calibrate
+from dbw_gateway.sim.params import EcuParams, SimParams
+from dbw_gateway.sim.runner import run_lockstep, settings_from_config
+from dbw_gateway.sim.scenarios import get_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "gateway.yaml"
@@ -67,11 +67,11 @@ def test_calibrated_model_beats_the_shipped_one_on_this_car(calibrated):
 
 def test_written_config_passes_check_and_pins_the_model(calibrated):
     result, out = calibrated
-    check = subprocess.run([sys.executable, "-m", "gateway.cli", "check", str(result.config_path)],
+    check = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "check", str(result.config_path)],
                            capture_output=True, text=True, cwd=REPO, timeout=120)
     assert check.returncode == 0, check.stderr
-    from gateway.config import load_config
-    from gateway.digest import file_sha256
+    from dbw_gateway.config import load_config
+    from dbw_gateway.digest import file_sha256
 
     config = load_config(result.config_path)
     assert config.model is not None and config.model.path.resolve() == result.model_path.resolve()
@@ -126,7 +126,7 @@ def test_cli_exit_2_and_one_line_for_a_missing_signal(logs, tmp_path):
     text = CONFIG.read_text().replace("../dbc/", str(REPO / "dbc") + "/").replace(
         "../models/", str(REPO / "models") + "/")
     config.write_text(text.replace("  torque:         {message: SteeringReport, signal: TORQUE}\n", ""))
-    result = subprocess.run([sys.executable, "-m", "gateway.cli", "calibrate", *map(str, logs), "-c", str(config),
+    result = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "calibrate", *map(str, logs), "-c", str(config),
                              "-o", str(tmp_path / "out"), "--no-progress", "--no-sim-check", "--starts", "1"],
                             capture_output=True, text=True, cwd=REPO, timeout=300)
     assert result.returncode == 2

@@ -11,21 +11,21 @@ import cantools
 import numpy as np
 import pytest
 
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import DEFAULT_LOG_CHANNELS, load_learn_config
-from gateway.learn.synthlog import write_synthetic_log
-from gateway.learn.table import CANDIDATE_FEATURES, AlignedTable, build_table
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import DEFAULT_LOG_CHANNELS, load_learn_config
+from dbw_gateway.learn.synthlog import write_synthetic_log
+from dbw_gateway.learn.table import CANDIDATE_FEATURES, AlignedTable, build_table
 
 from .conftest import DBC_PATH, DEFAULT_CONFIG, REPO
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "dbw_gateway.cli", *args], capture_output=True, text=True,
                           cwd=REPO, timeout=120)
 
 
 def test_channel_convention_is_the_simulators():
-    from gateway.sim.logs import PLANNER_CHANNEL, VEHICLE_CHANNEL
+    from dbw_gateway.sim.logs import PLANNER_CHANNEL, VEHICLE_CHANNEL
 
     assert DEFAULT_LOG_CHANNELS == {"vehicle": VEHICLE_CHANNEL, "planner": PLANNER_CHANNEL}
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.errors import UserError
-from gateway.learn.delay import (
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.delay import (
     default_shifts,
     shift_rmse_curve,
     straight_curve_rmse,

@@ -12,11 +12,11 @@ import numpy as np
 import onnx
 import pytest
 
-from gateway.learn.export import export_ensemble, export_linear, onnx_predict, read_metadata, refuse_file
-from gateway.learn.fused import MlpStack
-from gateway.learn.networks import fit_mlp_ensemble
-from gateway.model_meta import ModelMetadata
-from gateway.predictor import load_predictor
+from dbw_gateway.learn.export import export_ensemble, export_linear, onnx_predict, read_metadata, refuse_file
+from dbw_gateway.learn.fused import MlpStack
+from dbw_gateway.learn.networks import fit_mlp_ensemble
+from dbw_gateway.model_meta import ModelMetadata
+from dbw_gateway.predictor import load_predictor
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "models" / "tdnn_default.onnx"

@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.errors import UserError
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import load_learn_config
-from gateway.learn.synthlog import write_synthetic_log
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import load_learn_config
+from dbw_gateway.learn.synthlog import write_synthetic_log
 
 from .conftest import DBC_PATH, DEFAULT_CONFIG
 

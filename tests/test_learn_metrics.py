@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from gateway.learn.metrics import coefficient_of_efficiency, correlation_coefficient, evaluate
+from dbw_gateway.learn.metrics import coefficient_of_efficiency, correlation_coefficient, evaluate
 
 
 def test_cc_by_hand():

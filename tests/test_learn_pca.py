@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.errors import UserError
-from gateway.learn.pca import PAPER_SELECTED, PAPER_TABLE_I, contribution_rates, markdown_table
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.pca import PAPER_SELECTED, PAPER_TABLE_I, contribution_rates, markdown_table
 
 
 def _exact_covariance_data(variances, n=400, seed=0, mixing=None):

@@ -13,7 +13,7 @@ import cantools
 import pytest
 import yaml
 
-from gateway.learn.record import BusRecorder
+from dbw_gateway.learn.record import BusRecorder
 from tests.conftest import vcan0_problem
 
 from .conftest import DBC_PATH, DEFAULT_CONFIG, REPO
@@ -134,7 +134,7 @@ def test_cli_records_a_remote_bus_across_processes(tmp_path):
                     raise
                 time.sleep(0.1)
         log = tmp_path / "remote.log"
-        recorder = subprocess.Popen([sys.executable, "-m", "gateway.cli", "record", "-c", str(config_path),
+        recorder = subprocess.Popen([sys.executable, "-m", "dbw_gateway.cli", "record", "-c", str(config_path),
                                      "-o", str(log), "--max-frames", "40", "--duration", "60"],
                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         planner_cmd = DB.get_message_by_name("SteeringCmdPlanner")
@@ -163,7 +163,7 @@ def test_socketcan_kernel_drop_counters_are_reported(tmp_path):
 
     The sysfs tree is a directory here (this machine has no SocketCAN); on a car it is /sys/class/net.
     """
-    from gateway.learn.record import interface_drop_counters
+    from dbw_gateway.learn.record import interface_drop_counters
 
     stats = tmp_path / "can0" / "statistics"
     stats.mkdir(parents=True)

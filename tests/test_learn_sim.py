@@ -13,15 +13,15 @@ import sys
 import numpy as np
 import pytest
 
-from gateway.learn.analyze import delay_report
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import load_learn_config
-from gateway.learn.delay import shift_rmse_curve
-from gateway.learn.export import export_ensemble, onnx_predict
-from gateway.learn.table import build_table
-from gateway.learn.train_settings import TrainSettings
-from gateway.learn.training import InputViews, train_all
-from gateway.model_meta import KNOWN_FEATURES, ModelMetadata
+from dbw_gateway.learn.analyze import delay_report
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import load_learn_config
+from dbw_gateway.learn.delay import shift_rmse_curve
+from dbw_gateway.learn.export import export_ensemble, onnx_predict
+from dbw_gateway.learn.table import build_table
+from dbw_gateway.learn.train_settings import TrainSettings
+from dbw_gateway.learn.training import InputViews, train_all
+from dbw_gateway.model_meta import KNOWN_FEATURES, ModelMetadata
 
 from .conftest import DEFAULT_CONFIG, REPO
 
@@ -35,9 +35,9 @@ PLANT_STEP = 0.01
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
-    from gateway.sim.params import EcuParams, SimParams
-    from gateway.sim.runner import run_lockstep, settings_from_config
-    from gateway.sim.scenarios import get_scenario
+    from dbw_gateway.sim.params import EcuParams, SimParams
+    from dbw_gateway.sim.runner import run_lockstep, settings_from_config
+    from dbw_gateway.sim.scenarios import get_scenario
 
     log = tmp_path_factory.mktemp("sim") / "rich.blf"
     settings = settings_from_config(DEFAULT_CONFIG, seed=3, params=SimParams(ecu=EcuParams(tau_s=CONFIGURED_TAU)))
@@ -80,7 +80,7 @@ def test_tdnn_beats_bp_on_held_out_curve_data(trained):
 
 
 def test_exported_model_reproduces_the_trained_ensemble(trained, tmp_path):
-    from gateway.predictor import load_predictor
+    from dbw_gateway.predictor import load_predictor
 
     (report, tdnn, train_w, test_w, _), features = trained
     n = len(features)
@@ -101,7 +101,7 @@ def test_train_cli_end_to_end(sim_run, tmp_path):
     dataset = tmp_path / "rich.npz"
     table.save_npz(dataset)
     model = tmp_path / "m.onnx"
-    result = subprocess.run([sys.executable, "-m", "gateway.cli", "train", str(dataset), "-o", str(tmp_path / "t"),
+    result = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "train", str(dataset), "-o", str(tmp_path / "t"),
                              "--export", str(model), "--starts", "2", "--max-iter", "60", "--lstm-epochs", "2",
                              "--table2-sizes", "300,100", "--no-progress"],
                             capture_output=True, text=True, cwd=REPO, timeout=300)

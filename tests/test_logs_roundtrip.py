@@ -17,13 +17,13 @@ import can
 import numpy as np
 import pytest
 
-from gateway.cli import main
-from gateway.errors import UserError
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import load_learn_config
-from gateway.sim.plant import SimSettings
-from gateway.sim.runner import run_lockstep
-from gateway.sim.scenarios import get_scenario
+from dbw_gateway.cli import main
+from dbw_gateway.errors import UserError
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import load_learn_config
+from dbw_gateway.sim.plant import SimSettings
+from dbw_gateway.sim.runner import run_lockstep
+from dbw_gateway.sim.scenarios import get_scenario
 
 from .conftest import DEFAULT_CONFIG
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import can
 import pytest
 
-from gateway.config import load_config
-from gateway.loop import GatewayLoop, build_gateway, build_wiring
+from dbw_gateway.config import load_config
+from dbw_gateway.loop import GatewayLoop, build_gateway, build_wiring
 from tests.onnx_models import linear_model, make_metadata
 from tests.support_config import config_data, error_model, write_config
 

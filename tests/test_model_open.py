@@ -15,9 +15,9 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from gateway import predictor
-from gateway.errors import UserError
-from gateway.predictor import MAX_MODEL_BYTES, OnnxPredictor, load_predictor, open_model
+from dbw_gateway import predictor
+from dbw_gateway.errors import UserError
+from dbw_gateway.predictor import MAX_MODEL_BYTES, OnnxPredictor, load_predictor, open_model
 from tests.onnx_models import linear_model, make_metadata
 
 META = make_metadata(features=("error_in",), taps=2)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from gateway.online import (
+from dbw_gateway.online import (
     DELAY_MIN_NCC,
     DelayEstimate,
     DelayEstimator,

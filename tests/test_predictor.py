@@ -8,8 +8,8 @@ import numpy as np
 import onnx
 import pytest
 
-from gateway.errors import UserError
-from gateway.predictor import OnnxPredictor, load_predictor
+from dbw_gateway.errors import UserError
+from dbw_gateway.predictor import OnnxPredictor, load_predictor
 from tests.onnx_models import (
     build_mlp_model,
     linear_model,

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from gateway.errors import UserError
-from gateway.realtime import (
+from dbw_gateway.errors import UserError
+from dbw_gateway.realtime import (
     DEFAULT_RT_PRIORITY,
     ENV,
     GIL_SWITCH_INTERVAL_S,

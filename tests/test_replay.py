@@ -17,12 +17,12 @@ import can
 import pytest
 import yaml
 
-from gateway.cli import main
-from gateway.config import load_config
-from gateway.learn.canlog import resolve_channels
-from gateway.learn.logfile import read_log_frames, sorted_channels
-from gateway.loop import build_gateway
-from gateway.replay import _Decoder, replay_realtime, split_log
+from dbw_gateway.cli import main
+from dbw_gateway.config import load_config
+from dbw_gateway.learn.canlog import resolve_channels
+from dbw_gateway.learn.logfile import read_log_frames, sorted_channels
+from dbw_gateway.loop import build_gateway
+from dbw_gateway.replay import _Decoder, replay_realtime, split_log
 
 from .conftest import DEFAULT_CONFIG
 from .support_config import REPO, config_data, write_config

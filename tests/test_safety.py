@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.safety import (
+from dbw_gateway.safety import (
     INPUT_RANGE_MARGIN,
     MAX_CORRECTION_LAT_JERK_M_S3,
     MAX_PLAUSIBLE_E_HAT_RAD,

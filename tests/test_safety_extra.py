@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from gateway import safety
+from dbw_gateway import safety
 from tests.onnx_models import make_metadata
 
 LIMITS = safety.SafetyLimits(max_correction_rad=1.0, max_correction_rate_rad_s=7.0, max_command_rad=8.0,

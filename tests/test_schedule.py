@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from gateway.schedule import ACCELERATION_WINDOW_S, AccelerationEstimate, GainSchedule
+from dbw_gateway.schedule import ACCELERATION_WINDOW_S, AccelerationEstimate, GainSchedule
 
 
 def ramp(x: float, low: float, high: float) -> float:

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from gateway.sim.actuators import PositionLoop
-from gateway.sim.ecu import SteeringEcu
-from gateway.sim.params import EcuParams
-from gateway.sim.world import VEHICLES, actuator_params, vehicle_params
+from dbw_gateway.sim.actuators import PositionLoop
+from dbw_gateway.sim.ecu import SteeringEcu
+from dbw_gateway.sim.params import EcuParams
+from dbw_gateway.sim.world import VEHICLES, actuator_params, vehicle_params
 
 DT = 0.01
 STEP = math.radians(10.0)     # small enough to stay clear of the torque and rate limits
@@ -135,7 +135,7 @@ def test_ecu_reports_the_motor_torque_within_the_signal_range():
 
 
 def test_override_and_disengagement_leave_the_motor_without_torque():
-    from gateway.sim.ecu import OverrideEvent
+    from dbw_gateway.sim.ecu import OverrideEvent
 
     params = dataclasses.replace(EcuParams(), actuator="eps", position_loop=actuator_params("mkz", "eps"),
                                  noise_rad=0.0, torque_noise_nm=0.0)

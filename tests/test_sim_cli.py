@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from gateway.cli import main
-from gateway.learn.canlog import read_frames
+from dbw_gateway.cli import main
+from dbw_gateway.learn.canlog import read_frames
 from tests.support_config import REPO
 
 
@@ -77,7 +77,7 @@ def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
 
 
 def test_console_script_runs_as_a_process(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "gateway.cli", "sim", "--scenario", "uturn", "--model", "st",
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "sim", "--scenario", "uturn", "--model", "st",
                            "--log", str(tmp_path / "u.asc")], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import pytest
 
-from gateway.sim.delay_sources import identify, variant_params
-from gateway.sim.plant import SimSettings
-from gateway.sim.runner import REPO_CONFIG, run_lockstep
-from gateway.sim.scenarios import get_scenario
+from dbw_gateway.sim.delay_sources import identify, variant_params
+from dbw_gateway.sim.plant import SimSettings
+from dbw_gateway.sim.runner import DEFAULT_CONFIG, run_lockstep
+from dbw_gateway.sim.scenarios import get_scenario
 
 
 def identified(tmp_path, name: str) -> dict[str, float]:
     params = variant_params(name)
     log = tmp_path / f"{name}.log"
     run_lockstep(get_scenario("dlc"), SimSettings(seed=0, params=params), log_path=log)
-    return identify(log, REPO_CONFIG, params.sensors.steering_period_s)
+    return identify(log, DEFAULT_CONFIG, params.sensors.steering_period_s)
 
 
 def test_ideal_world_reads_tau_plus_one_plant_step_and_the_lag_adds_its_group_delay(tmp_path):

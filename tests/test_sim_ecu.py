@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from gateway.sim.ecu import OverrideEvent, SteeringEcu
-from gateway.sim.params import EcuParams, VehicleParams
+from dbw_gateway.sim.ecu import OverrideEvent, SteeringEcu
+from dbw_gateway.sim.params import EcuParams, VehicleParams
 
 DT = 0.01
 QUIET = dict(disturbance_rad=0.0, disturbance_per_lat_accel=0.0, noise_rad=0.0, torque_noise_nm=0.0)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.sim.plant import SimSettings
-from gateway.sim.runner import run_lockstep
-from gateway.sim.scenarios import get_scenario
-from gateway.sim.world import ACTUATORS, VEHICLES, scenario_params, world_params
+from dbw_gateway.sim.plant import SimSettings
+from dbw_gateway.sim.runner import run_lockstep
+from dbw_gateway.sim.scenarios import get_scenario
+from dbw_gateway.sim.world import ACTUATORS, VEHICLES, scenario_params, world_params
 
 # A well-damped pure-pursuit look-ahead per actuator: the slower actuators add lag to the 0.2 s delay,
 # so the default k = 0.45 s is lightly damped with them (docs/simulator.md, "The world family").

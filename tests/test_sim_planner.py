@@ -9,14 +9,14 @@ import cantools
 import numpy as np
 import pytest
 
-from gateway.sim.frames import SimCodec
-from gateway.sim.params import PlannerParams, VehicleParams
-from gateway.sim.path import ReferencePath
-from gateway.sim.planner import PlannerNode, PurePursuit, Stanley, make_controller
-from gateway.sim.plant import DEFAULT_DBC, SimSettings
-from gateway.sim.runner import run_lockstep
-from gateway.sim.scenarios import get_scenario
-from gateway.sim.world import world_params
+from dbw_gateway.sim.frames import SimCodec
+from dbw_gateway.sim.params import PlannerParams, VehicleParams
+from dbw_gateway.sim.path import ReferencePath
+from dbw_gateway.sim.planner import PlannerNode, PurePursuit, Stanley, make_controller
+from dbw_gateway.sim.plant import DEFAULT_DBC, SimSettings
+from dbw_gateway.sim.runner import run_lockstep
+from dbw_gateway.sim.scenarios import get_scenario
+from dbw_gateway.sim.world import world_params
 
 STRAIGHT = ReferencePath(np.arange(0.0, 200.0, 0.1), np.zeros(2000))
 

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from can.util import channel2int
 
-from gateway.config import load_config
-from gateway.learn.canlog import read_frames
-from gateway.loop import build_gateway
-from gateway.sim.plant import SimSettings
-from gateway.sim.realtime import run_realtime
-from gateway.sim.scenarios import get_scenario
+from dbw_gateway.config import load_config
+from dbw_gateway.learn.canlog import read_frames
+from dbw_gateway.loop import build_gateway
+from dbw_gateway.sim.plant import SimSettings
+from dbw_gateway.sim.realtime import run_realtime
+from dbw_gateway.sim.scenarios import get_scenario
 from tests.conftest import vcan0_problem
 from tests.support_config import REPO, config_data, write_config
 from tests.support_daemon import NotifyListener, RemoteCanServer, start_gateway, stop_process, wait_until
@@ -66,7 +66,7 @@ def test_sim_process_drives_the_daemon_over_python_can_remote(tmp_path):
         daemon = start_gateway(config, tmp_path / "daemon.log", env={"NOTIFY_SOCKET": notify.address})
         wait_until(lambda: notify.count("READY", "1"), 30.0, "the daemon's READY=1")
         sim = subprocess.run(
-            [sys.executable, "-m", "gateway.cli", "sim", "--config", str(config), "--scenario", "dlc",
+            [sys.executable, "-m", "dbw_gateway.cli", "sim", "--config", str(config), "--scenario", "dlc",
              "--realtime", "--duration", "3", "--log", str(tmp_path / "hil.log")],
             cwd=REPO, capture_output=True, text=True, timeout=60)
         assert sim.returncode == 0, sim.stderr
@@ -91,8 +91,8 @@ def test_sim_process_drives_the_daemon_over_python_can_remote(tmp_path):
 @pytest.mark.skipif(VCAN_PROBLEM is not None, reason=f"vcan test skipped: {VCAN_PROBLEM}")
 def test_realtime_run_on_vcan0_through_the_gateway(tmp_path):
     """Shared vcan0: the planner sends SteeringCmdPlanner, the gateway threads emit SteeringCmd."""
-    from gateway.sim.runner import settings_from_config
-    from gateway.wiring import open_buses
+    from dbw_gateway.sim.runner import settings_from_config
+    from dbw_gateway.wiring import open_buses
 
     data = config_data(None)
     data["buses"] = {"planner": {"interface": "socketcan", "channel": "vcan0"},

@@ -10,14 +10,14 @@ import threading
 import numpy as np
 import pytest
 
-from gateway.learn.canlog import decode_log
-from gateway.learn.carconfig import load_learn_config
-from gateway.learn.delay import shift_rmse_curve, straight_curve_rmse, xcorr_delay
-from gateway.sim.logs import TRAJECTORY_COLUMNS
-from gateway.sim.params import EcuParams, SimParams
-from gateway.sim.plant import SimSettings
-from gateway.sim.runner import bridge_factory, run_lockstep
-from gateway.sim.scenarios import get_scenario
+from dbw_gateway.learn.canlog import decode_log
+from dbw_gateway.learn.carconfig import load_learn_config
+from dbw_gateway.learn.delay import shift_rmse_curve, straight_curve_rmse, xcorr_delay
+from dbw_gateway.sim.logs import TRAJECTORY_COLUMNS
+from dbw_gateway.sim.params import EcuParams, SimParams
+from dbw_gateway.sim.plant import SimSettings
+from dbw_gateway.sim.runner import bridge_factory, run_lockstep
+from dbw_gateway.sim.scenarios import get_scenario
 
 from .conftest import DEFAULT_CONFIG
 
@@ -186,7 +186,7 @@ def test_multibody_model_runs_the_double_lane_change_and_agrees_with_single_trac
 
 def test_shared_bus_config_runs_through_the_gateway(tmp_path):
     """One bus for planner and ECU: the planner sends SteeringCmdPlanner, the gateway re-emits SteeringCmd."""
-    from gateway.sim.runner import settings_from_config
+    from dbw_gateway.sim.runner import settings_from_config
     from tests.support_config import config_data, write_config
 
     data = config_data(None)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from gateway.errors import UserError
-from gateway.sim.params import VehicleParams
-from gateway.sim.path import ReferencePath
-from gateway.sim.scenarios import SCENARIOS, Profile, get_scenario, iso3888_lane_widths
+from dbw_gateway.errors import UserError
+from dbw_gateway.sim.params import VehicleParams
+from dbw_gateway.sim.path import ReferencePath
+from dbw_gateway.sim.scenarios import SCENARIOS, Profile, get_scenario, iso3888_lane_widths
 
 
 def test_iso3888_lane_widths_follow_the_standard_for_the_mkz():

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from gateway.sim.params import G, SpeedControlParams, VehicleParams, commonroad_parameters
-from gateway.sim.vehicle import VehicleModel
+from dbw_gateway.sim.params import G, SpeedControlParams, VehicleParams, commonroad_parameters
+from dbw_gateway.sim.vehicle import VehicleModel
 
 DT = 0.01
 
@@ -110,7 +110,7 @@ def test_wheel_speeds_and_roll_follow_iso_axes_in_a_left_turn(model):
 @pytest.mark.parametrize(("speed", "road_angle"), [(10.0, 0.03), (15.0, 0.02)])
 def test_each_commonroad_vehicle_corners_as_its_linear_bicycle_model(vehicle, speed, road_angle):
     """r = v·δ/(L + K·v²) with each car's own wheelbase, CG and mass (hand-computed K, see above)."""
-    from gateway.sim.world import vehicle_params
+    from dbw_gateway.sim.world import vehicle_params
 
     params = vehicle_params(vehicle)
     k_us = linear_bicycle_understeer_gradient(params)
@@ -126,7 +126,7 @@ def test_each_commonroad_vehicle_corners_as_its_linear_bicycle_model(vehicle, sp
 
 @pytest.mark.parametrize("vehicle", ["escort", "vanagon"])
 def test_each_vehicle_runs_the_multibody_model(vehicle):
-    from gateway.sim.world import vehicle_params
+    from dbw_gateway.sim.world import vehicle_params
 
     car = VehicleModel(vehicle_params(vehicle), SpeedControlParams(), "mb")
     car.reset(0.0, 0.0, 0.0, 10.0)

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from gateway.sim.params import SimParams, commonroad_parameters, commonroad_set
-from gateway.sim.world import (
+from dbw_gateway.sim.params import SimParams, commonroad_parameters, commonroad_set
+from dbw_gateway.sim.world import (
     ACTUATORS,
     COMMAND_RATES_HZ,
     PLANNERS,

@@ -11,10 +11,10 @@ from pathlib import Path
 import can
 import pytest
 
-from gateway.config import load_config
-from gateway.loop import build_gateway
-from gateway.online import DelayEstimate
-from gateway.state import STATE_SCHEMA, StateStore
+from dbw_gateway.config import load_config
+from dbw_gateway.loop import build_gateway
+from dbw_gateway.online import DelayEstimate
+from dbw_gateway.state import STATE_SCHEMA, StateStore
 from tests.support_config import config_data, error_model, write_config
 
 SHA = "ab" * 32
@@ -117,7 +117,7 @@ def test_online_estimates_survive_a_restart_of_the_loop(tmp_path):
 
 
 def test_reload_with_the_same_model_keeps_the_running_estimators(tmp_path):
-    from gateway.wiring import build_wiring
+    from dbw_gateway.wiring import build_wiring
     config, tag = _config(tmp_path, tmp_path / "state.json")
     loop, buses = _loop(config, tag)
     try:

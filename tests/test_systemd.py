@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.sdnotify import SystemdNotifier, watchdog_interval_s
+from dbw_gateway.sdnotify import SystemdNotifier, watchdog_interval_s
 from tests.support_config import REPO
 
 UNIT = REPO / "systemd" / "dbw-gateway.service"
@@ -68,7 +68,7 @@ def test_unit_says_what_the_service_needs() -> None:
     assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"] and s["WatchdogSec"] == ["2"]
     assert s["Restart"] == ["on-failure"]
     # exit 2 (configuration error) is not restarted; 3 (bus gone) and 4 (telemetry) are
-    from gateway.errors import EXIT_BUS, EXIT_CONFIG, EXIT_TELEMETRY
+    from dbw_gateway.errors import EXIT_BUS, EXIT_CONFIG, EXIT_TELEMETRY
     assert s["RestartPreventExitStatus"] == [str(EXIT_CONFIG)] and len({EXIT_CONFIG, EXIT_BUS, EXIT_TELEMETRY}) == 3
     # telemetry is loopback-only in every shipped config: the kernel enforces it too
     assert s["IPAddressAllow"] == ["localhost"] and s["IPAddressDeny"] == ["any"]
@@ -89,7 +89,7 @@ def test_unit_asks_for_realtime_scheduling_in_a_way_that_cannot_stop_the_start()
     """SCHED_FIFO is requested by the daemon itself (it logs a refusal and runs on), allowed by an
     RLIMIT_RTPRIO that covers its priority; never by CPUSchedulingPolicy=, whose refusal fails the
     start (214/SETSCHEDULER)."""
-    from gateway import realtime
+    from dbw_gateway import realtime
     s = unit_settings(UNIT)
     assert "CPUSchedulingPolicy" not in s and "CPUSchedulingPriority" not in s
     assert s["RestrictRealtime"] == ["no"]
@@ -167,8 +167,8 @@ def test_runtime_works_under_memory_deny_write_execute(tmp_path: Path, rule: str
             pass
         import numpy as np, can, cantools
         from tests.onnx_models import write_mlp_model, make_metadata, mlp_reference
-        from gateway.predictor import OnnxPredictor
-        from gateway.telemetry.zenoh_session import open_session
+        from dbw_gateway.predictor import OnnxPredictor
+        from dbw_gateway.telemetry.zenoh_session import open_session
         meta = make_metadata()
         path, weights = write_mlp_model({str(tmp_path / "m.onnx")!r}, meta)
         x = np.linspace(-1, 1, meta.input_width, dtype=np.float32)

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from gateway.errors import UserError
-from gateway.telemetry import schema
-from gateway.telemetry.publisher import DropOldestQueue, NullTelemetry, TelemetryPublisher, make_telemetry
-from gateway.telemetry.settings import TelemetrySettings
-from gateway.telemetry.zenoh_session import open_session, zenoh_config
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry import schema
+from dbw_gateway.telemetry.publisher import DropOldestQueue, NullTelemetry, TelemetryPublisher, make_telemetry
+from dbw_gateway.telemetry.settings import TelemetrySettings
+from dbw_gateway.telemetry.zenoh_session import open_session, zenoh_config
 from tests.telemetry_support import Collector, endpoint, free_port, wait_until
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gateway.telemetry import schema
+from dbw_gateway.telemetry import schema
 
 
 def test_encode_is_compact_json_with_the_envelope_intact():

@@ -1,4 +1,4 @@
-"""The tools as commands: `python -m tools.<name>` processes and `dbw-gateway telemetry <name>`."""
+"""The tools as commands: `python -m dbw_gateway.tools.<name>` processes and `dbw-gateway telemetry <name>`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import signal
 import subprocess
 import sys
 
-from gateway.cli import main as gateway_main
+from dbw_gateway.cli import main as gateway_main
 from tests import telemetry_support as ts
 from tests.telemetry_support import REPO, endpoint, reaped, wait_until
 
@@ -49,7 +49,7 @@ def test_echo_process_ends_on_sigterm_with_a_summary(rig):
 
 def test_status_process_without_a_gateway_exits_1_with_one_line():
     port = ts.free_port()
-    proc = subprocess.run([sys.executable, "-m", "tools.status", "--connect", endpoint(port), "--timeout", "0.3"],
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.status", "--connect", endpoint(port), "--timeout", "0.3"],
                           cwd=REPO, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1 and "no gateway answered" in proc.stderr
@@ -58,7 +58,7 @@ def test_status_process_without_a_gateway_exits_1_with_one_line():
 def test_a_bad_config_is_exit_2_and_one_line_for_python_m(tmp_path):
     config = tmp_path / "bad.yaml"
     config.write_text("telemetry: {vehicle: x}\n")
-    proc = subprocess.run([sys.executable, "-m", "tools.echo", "--config", str(config)], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.echo", "--config", str(config)], cwd=REPO,
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert proc.stderr == f"echo: error: {config}: telemetry.vehicle: unknown key (known: mode, enabled, vehicle_id, " \
@@ -80,7 +80,7 @@ def test_dbw_gateway_telemetry_errors(tmp_path, capsys):
 
 
 def test_echo_into_a_closed_pipe_stops_quietly(rig):
-    proc = subprocess.Popen(f"{sys.executable} -m tools.echo --connect {endpoint(rig.port)} --key cycle | head -n 2",
+    proc = subprocess.Popen(f"{sys.executable} -m dbw_gateway.tools.echo --connect {endpoint(rig.port)} --key cycle | head -n 2",
                             shell=True, cwd=REPO, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)

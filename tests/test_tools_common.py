@@ -6,10 +6,10 @@ import io
 
 import pytest
 
-from gateway.errors import UserError
-from gateway.telemetry import schema
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry import schema
+from dbw_gateway.tools import common, echo
 from tests.telemetry_support import cycle_record, tool_args
-from tools import common, echo
 
 KEY = "dbw/sim/gateway/cycle"
 
@@ -87,7 +87,7 @@ def test_target_from_a_gateway_config_file(tmp_path):
 
 
 def test_the_repository_config_is_read_as_the_gateway_reads_it(repo):
-    from gateway.config import load_config
+    from dbw_gateway.config import load_config
     ours = common.read_config_telemetry(repo / "config" / "gateway.yaml")
     assert ours == load_config(repo / "config" / "gateway.yaml", validate_model=False).telemetry
 

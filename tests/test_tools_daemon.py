@@ -57,14 +57,14 @@ def test_status_and_record_against_the_daemon_survive_its_restart(tmp_path: Path
         drive = Drive(planner, vehicle)
         drive.wait_for_scmd(12.0)
 
-        status = subprocess.run([sys.executable, "-m", "tools.status", "--config", str(config), "--json"],
+        status = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.status", "--config", str(config), "--json"],
                                 cwd=REPO, capture_output=True, text=True, timeout=30)
         assert status.returncode == 0, status.stderr
         answer = json.loads(status.stdout)
         assert answer["frames_out"] > 0 and answer["model_id"].startswith("tdnn-")
         assert answer["config"]["gateway"]["path"] == str(config)
 
-        recorder = subprocess.Popen([sys.executable, "-m", "tools.record", "-o", str(out), "--key", "cycle",
+        recorder = subprocess.Popen([sys.executable, "-m", "dbw_gateway.tools.record", "-o", str(out), "--key", "cycle",
                                      "--config", str(config)], cwd=REPO, text=True,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         wait_until(lambda: len(jsonl(out)) >= 20, 20.0, "20 records from the first daemon")

@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from gateway.telemetry import schema
+from dbw_gateway.telemetry import schema
+from dbw_gateway.tools import echo
 from tests import telemetry_support as ts
 from tests.telemetry_support import RawStream, ThreadedTool, cycle_record, endpoint, tool_args
-from tools import echo
 
 
 def start_echo(port: int, *argv: str) -> tuple[ThreadedTool, io.StringIO, io.StringIO]:

@@ -8,9 +8,9 @@ import re
 
 import pytest
 
+from dbw_gateway.tools import plot
 from tests import telemetry_support as ts
 from tests.telemetry_support import ThreadedTool, cycle_record, endpoint, reaped, tool_args
-from tools import plot
 
 
 def test_sliding_window_keeps_the_last_seconds_in_degrees():
@@ -66,7 +66,7 @@ def test_plot_live_mode_redraws_while_records_arrive(rig):
     import sys
 
     pytest.importorskip("matplotlib")
-    proc = subprocess.Popen([sys.executable, "-m", "tools.plot", "--connect", endpoint(rig.port), "--count", "20",
+    proc = subprocess.Popen([sys.executable, "-m", "dbw_gateway.tools.plot", "--connect", endpoint(rig.port), "--count", "20",
                              "--window", "0.5"], cwd=ts.REPO, text=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env={**os.environ, "MPLBACKEND": "Agg"})
     with reaped(proc):

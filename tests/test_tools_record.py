@@ -8,11 +8,11 @@ import json
 
 import pytest
 
-from gateway.errors import UserError
-from gateway.telemetry import schema
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry import schema
+from dbw_gateway.tools import record
 from tests import telemetry_support as ts
 from tests.telemetry_support import RawStream, ThreadedTool, cycle_record, endpoint, tool_args
-from tools import record
 
 
 def start_record(port: int, *argv: str) -> tuple[ThreadedTool, io.StringIO]:

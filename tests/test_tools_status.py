@@ -5,10 +5,10 @@ from __future__ import annotations
 import io
 import json
 
-from gateway.telemetry import schema
+from dbw_gateway.telemetry import schema
+from dbw_gateway.tools import status
 from tests import telemetry_support as ts
 from tests.telemetry_support import endpoint, tool_args
-from tools import status
 
 
 def run_status(*argv: str) -> tuple[int, str, str]:

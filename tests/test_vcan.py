@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.config import load_config
-from gateway.loop import build_gateway
+from dbw_gateway.config import load_config
+from dbw_gateway.loop import build_gateway
 from tests.conftest import vcan0_problem
 from tests.support_config import config_data, error_model, write_config
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from gateway.config import load_telemetry_settings as read_config_telemetry
-from gateway.errors import UserError
-from gateway.telemetry import schema
+from dbw_gateway.config import load_telemetry_settings as read_config_telemetry
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry import schema
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 WILDCARD_HOSTS = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}   # a listen-anywhere address, reached locally
@@ -102,7 +102,7 @@ def resolve_target(args: argparse.Namespace) -> Target:
 
 def open_tool_session(target: Target):
     """A Zenoh session that listens nowhere and connects to the target's endpoints."""
-    from gateway.telemetry.zenoh_session import open_session
+    from dbw_gateway.telemetry.zenoh_session import open_session
     return open_session(target.mode, [], target.connect, target.multicast_scouting, target.zenoh_config,
                         own_endpoints=True)
 
@@ -258,7 +258,7 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
 
 def connect_endpoint(text: str) -> str:
     """--connect: a Zenoh endpoint PROTOCOL/HOST:PORT, checked before Zenoh sees it."""
-    from gateway.telemetry.settings import endpoint_problem
+    from dbw_gateway.telemetry.settings import endpoint_problem
 
     problem = endpoint_problem(text.strip())
     if problem is not None:
@@ -321,10 +321,10 @@ def silence_broken_stdout(out: TextIO) -> None:
 
 def tool_main(name: str, configure: Callable[[argparse.ArgumentParser], None],
               run: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None) -> int:
-    """`python -m tools.<name>`: parse, run, a UserError is one line and exit 2."""
-    from gateway.cli import DefaultsHelpFormatter, OneLineErrorParser  # the same rules as dbw-gateway's
+    """`python -m dbw_gateway.tools.<name>`: parse, run, a UserError is one line and exit 2."""
+    from dbw_gateway.cli import DefaultsHelpFormatter, OneLineErrorParser  # the same rules as dbw-gateway's
 
-    parser = OneLineErrorParser(prog=f"python -m tools.{name}", formatter_class=DefaultsHelpFormatter)
+    parser = OneLineErrorParser(prog=f"python -m dbw_gateway.tools.{name}", formatter_class=DefaultsHelpFormatter)
     configure(parser)
     args = parser.parse_args(argv)
     try:

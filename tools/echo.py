@@ -1,8 +1,8 @@
 """`echo`: print the gateway's telemetry live, as lines or as a compact refreshing table.
 
-    python -m tools.echo                          # every record under dbw/sim/gateway/**
-    python -m tools.echo --key cycle --fields u2,u,mode,reason --deg
-    python -m tools.echo --table                  # latest record per key, refreshed 4×/s
+    python -m dbw_gateway.tools.echo                          # every record under dbw/sim/gateway/**
+    python -m dbw_gateway.tools.echo --key cycle --fields u2,u,mode,reason --deg
+    python -m dbw_gateway.tools.echo --table                  # latest record per key, refreshed 4×/s
 """
 
 from __future__ import annotations

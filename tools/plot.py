@@ -1,7 +1,7 @@
 """`plot`: live plot of u2, u, the measured angle and ê over a sliding window (matplotlib).
 
-    python -m tools.plot                                  # a window, redrawn 5×/s
-    python -m tools.plot --save run.png --duration 10     # headless: collect 10 s, write, exit
+    python -m dbw_gateway.tools.plot                                  # a window, redrawn 5×/s
+    python -m dbw_gateway.tools.plot --save run.png --duration 10     # headless: collect 10 s, write, exit
 
 matplotlib is the `plot` extra and is imported only here, only when the tool runs.
 """
@@ -16,8 +16,8 @@ from collections import deque
 from pathlib import Path
 from typing import Any, TextIO
 
-from gateway.errors import UserError
-from gateway.outputs import check_figure
+from dbw_gateway.errors import UserError
+from dbw_gateway.outputs import check_figure
 
 from . import common
 

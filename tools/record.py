@@ -1,8 +1,8 @@
 """`record`: write the gateway's telemetry to CSV or JSON Lines, rotating, never hiding a loss.
 
-    python -m tools.record -o run.jsonl                       # every key into one file
-    python -m tools.record -o run.csv --rotate-mb 50          # run-000.csv, run-001.csv, ...
-    python -m tools.record -o run.csv --rotate-s 600 --key cycle
+    python -m dbw_gateway.tools.record -o run.jsonl                       # every key into one file
+    python -m dbw_gateway.tools.record -o run.csv --rotate-mb 50          # run-000.csv, run-001.csv, ...
+    python -m dbw_gateway.tools.record -o run.csv --rotate-s 600 --key cycle
 
 Files are flushed (and fsync'ed) at least every FLUSH_S, so a crash of the recorder or of the
 machine loses at most the last second. A jump in a key's `seq` is a gap: it is reported on
@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from gateway.errors import UserError
-from gateway.telemetry import schema
+from dbw_gateway.errors import UserError
+from dbw_gateway.telemetry import schema
 
 from . import common
 

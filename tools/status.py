@@ -1,7 +1,7 @@
 """`status`: ask the gateway, once, how it is (its Zenoh queryable on `<base>/status`).
 
-    python -m tools.status                    # human-readable
-    python -m tools.status --json --timeout 5
+    python -m dbw_gateway.tools.status                    # human-readable
+    python -m dbw_gateway.tools.status --json --timeout 5
 
 Exit 0 with the answer; exit 1 with one clear line when no gateway answers within --timeout;
 exit 1 when the answer is of a schema version this tool does not understand.

@@ -5,7 +5,7 @@ Each car gets its own gateway config (the shipped config with that car's wheelba
 without and once with the optional `planner_lateral_error` role (the planner's PlannerStatus
 frame, contract B). The calibrated gateway (contract E, issue 11 item 7) is fitted per plant = car ×
 actuator × delay: shadow-mode drives on roads that no evaluation scenario uses are recorded through
-the real gateway, `gateway.learn.calibrate.calibrate` fits a model to them, and the result is
+the real gateway, `dbw_gateway.learn.calibrate.calibrate` fits a model to them, and the result is
 cached in the work folder (a later run with the same inputs reuses it).
 """
 

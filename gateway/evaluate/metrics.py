@@ -139,7 +139,7 @@ def cones_hit(result) -> int:
 
 
 def run_metrics(result, records: list[dict]) -> RunMetrics:
-    """All figures of one closed-loop run (`gateway.sim.runner.SimResult` + the gateway's cycle records).
+    """All figures of one closed-loop run (`dbw_gateway.sim.runner.SimResult` + the gateway's cycle records).
 
     The steering figures use the true steering-wheel angle of the simulator: sensor noise and 0.1 deg
     quantisation are not oscillation of the wheel.

@@ -94,7 +94,7 @@ class RecordCollector:
 class RunOutcome:
     case: Case
     variant: str
-    result: Any                           # gateway.sim.runner.SimResult (or campaign._Thin)
+    result: Any                           # dbw_gateway.sim.runner.SimResult (or campaign._Thin)
     records: list[dict]
     metrics: RunMetrics
     warmup: dict | None = None            # the warm-up drive before this run (warmup.WarmupSummary.as_dict)

@@ -1,8 +1,8 @@
 """Reading CAN log files (python-can formats) into decoded, SI-unit role time series.
 
-A log is read with python-can's `LogReader` (`gateway.learn.logfile`: format by suffix, channels by
+A log is read with python-can's `LogReader` (`dbw_gateway.learn.logfile`: format by suffix, channels by
 number or interface name, a cut log refused); every frame of a role's message on that role's bus channel is decoded with cantools and scaled to SI
-with `gateway.units`. An unreadable, empty or truncated-to-nothing log is a `UserError`.
+with `dbw_gateway.units`. An unreadable, empty or truncated-to-nothing log is a `UserError`.
 """
 
 from __future__ import annotations

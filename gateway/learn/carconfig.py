@@ -1,7 +1,7 @@
 """The part of the gateway's YAML config the offline tools need: buses, DBC and the role map.
 
 The offline commands read the same file as the daemon (one file describes one car set-up), through
-`gateway.config.load_config(validate_model=False)`: the same strict validation, but no model is
+`dbw_gateway.config.load_config(validate_model=False)`: the same strict validation, but no model is
 needed yet (the model is what the pipeline makes).
 """
 
@@ -16,7 +16,7 @@ from ..errors import UserError
 
 BUS_NAMES = ("planner", "vehicle")
 
-# Log channel convention of `dbw-gateway record`, of the simulator's logs (gateway.sim.logs) and what
+# Log channel convention of `dbw-gateway record`, of the simulator's logs (dbw_gateway.sim.logs) and what
 # `dbw-gateway dataset` expects by default: the vehicle bus is logged as channel 0, the planner bus as
 # channel 1 (BLF/ASC store them as 1 and 2, candump as "can0"/"can1"; can.LogReader gives back 0 and 1).
 # A shared bus (planner and ECU on one bus) is logged once, as channel 0.

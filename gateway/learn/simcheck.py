@@ -17,7 +17,7 @@ from pathlib import Path
 from .actuator_fit import ActuatorFit
 
 SCENARIO = "dlc"
-LOOKAHEAD_GAIN_S = 0.30         # the rule's look-ahead at 30 km/h (gateway.evaluate.protocol)
+LOOKAHEAD_GAIN_S = 0.30         # the rule's look-ahead at 30 km/h (dbw_gateway.evaluate.protocol)
 SEEDS = (1, 2)                  # evaluation seeds (never the tuning seeds)
 
 

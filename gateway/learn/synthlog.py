@@ -1,6 +1,6 @@
 """A synthetic CAN log with a known delay, for the pipeline's own tests (not a vehicle model).
 
-The simulator (`gateway.sim`) makes the real training data; this writes a small log whose answer is
+The simulator (`dbw_gateway.sim`) makes the real training data; this writes a small log whose answer is
 known — measured angle = command delayed by exactly `delay_s` plus white noise — so the tests of
 record/dataset/analyze/train can check their results against it without running the simulator.
 Frames are encoded with cantools from the project's DBC and written with python-can's `Logger`.

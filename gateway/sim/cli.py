@@ -16,7 +16,7 @@ from pathlib import Path
 from ..errors import UserError
 
 SCENARIO_NAMES = ("dlc", "straight", "uturn", "slopes", "rich")
-# the world family (gateway.sim.world; repeated here so that --help needs no simulator import)
+# the world family (dbw_gateway.sim.world; repeated here so that --help needs no simulator import)
 VEHICLE_NAMES = ("mkz", "escort", "bmw320i", "vanagon")
 ACTUATOR_NAMES = ("delay", "eps", "hydraulic")
 PLANNER_NAMES = ("pure_pursuit", "stanley")
@@ -131,11 +131,11 @@ def _scenario_overrides(items: list[str], scenario: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from .logs import parse_log_start
-    from .runner import REPO_CONFIG, run_lockstep, settings_from_config
+    from .runner import DEFAULT_CONFIG, run_lockstep, settings_from_config
     from .scenarios import get_scenario
     from .world import scenario_params, world_params
 
-    config_path = args.config or REPO_CONFIG
+    config_path = args.config or DEFAULT_CONFIG
     if not Path(config_path).exists():
         raise UserError(f"{config_path}: config file not found")
     overrides = {**scenario_params(args.vehicle, args.scenario), **_scenario_overrides(args.param, args.scenario)}
@@ -210,7 +210,7 @@ def _configured_gateway_factory(config_path: Path, model: bool = True, publisher
 
             publisher = make_telemetry(config.telemetry, status_provider=gateway.status)
             publishers.append(publisher)
-            gateway.telemetry = publisher
+            dbw_gateway.telemetry = publisher
         return gateway
 
     return factory

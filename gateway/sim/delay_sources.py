@@ -1,10 +1,10 @@
 """Where the identified delay's offset from τ comes from: each source switched on alone, measured.
 
-    python -m gateway.sim.delay_sources [--scenario dlc] [--seed 0]
+    python -m dbw_gateway.sim.delay_sources [--scenario dlc] [--seed 0]
 
 Runs the lockstep simulator through the real gateway loop (pass-through) once per variant, logs it,
 and identifies the delay from the log as the learning pipeline does (command held at the steering
-report times, `gateway.learn.delay`): cross-correlation peak and the Fig. 7 RMSE minimum on its 0.02 s
+report times, `dbw_gateway.learn.delay`): cross-correlation peak and the Fig. 7 RMSE minimum on its 0.02 s
 grid and on a 0.005 s grid. "ideal" switches off the ECU lag, backlash, disturbance and noise and runs
 commands and steering reports at 100 Hz; each other variant adds one source back. Prints one JSON line
 per variant (docs/simulator.md, "The identified delay's offset").
@@ -87,7 +87,7 @@ def identify(log_path: Path, config_path: Path, report_period_s: float) -> dict[
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .runner import REPO_CONFIG, run_lockstep, settings_from_config
+    from .runner import DEFAULT_CONFIG, run_lockstep, settings_from_config
     from .scenarios import get_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -99,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.variants.split(","):
             params = variant_params(name)
             log = Path(tmp) / f"{name}.log"
-            settings = settings_from_config(REPO_CONFIG, seed=args.seed, params=params)
+            settings = settings_from_config(DEFAULT_CONFIG, seed=args.seed, params=params)
             run_lockstep(get_scenario(args.scenario), settings, log_path=log)
-            figures = identify(log, REPO_CONFIG, params.sensors.steering_period_s)
+            figures = identify(log, DEFAULT_CONFIG, params.sensors.steering_period_s)
             print(json.dumps({"scenario": args.scenario, "variant": name, "tau_s": params.ecu.tau_s, **figures}),
                   flush=True)
     return 0

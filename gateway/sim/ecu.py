@@ -4,7 +4,7 @@ Signal path (all steering-wheel angles, rad), actuator "delay" (the default):
     command u → transport delay τ → first-order lag → rate limit → backlash → + disturbance = true angle
     true angle + sensor noise → report (the DBC quantises it to 0.1°)
 Actuators "eps" and "hydraulic" replace lag/rate/backlash by a position loop on a motor
-(`gateway.sim.actuators.PositionLoop`) after the same transport delay; the disturbance is then a
+(`dbw_gateway.sim.actuators.PositionLoop`) after the same transport delay; the disturbance is then a
 torque on the column and the reported torque is the motor torque the loop applies.
 
 A command received at t is the motor's target from t + τ on: it acts in the plant step that starts at

@@ -3,7 +3,7 @@
 The car speaks the Dataspeed-style DBC (SteeringReport, WheelSpeedReport, AccelReport, GyroReport by
 name); which message carries the planner's command (command_in) and which one the ECU obeys
 (command_out) comes from the config's role table, so a split bus and a shared bus both work. Values go
-in and come out in SI; the DBC's units are converted with `gateway.units`, and values are clipped to
+in and come out in SI; the DBC's units are converted with `dbw_gateway.units`, and values are clipped to
 the signal's range first (a real ECU saturates, it does not wrap).
 """
 

@@ -9,7 +9,7 @@ with the log start instead.
 
 Channels in a log: `VEHICLE_CHANNEL` (0) for frames on the vehicle bus (reports, the command the ECU
 obeys), `PLANNER_CHANNEL` (1) for the planner's command u2. Writers that number channels from 1 (ASC,
-BLF, TRC) store them as 1 and 2, candump as can0 and can1; `gateway.learn.logfile` gives back 0 and 1.
+BLF, TRC) store them as 1 and 2, candump as can0 and can1; `dbw_gateway.learn.logfile` gives back 0 and 1.
 python-can's CSV has no channel column: a CSV log holds every planner frame and the vehicle bus's
 frames except those whose ID the planner also sends (the gateway's command), which it could not tell
 apart; `dataset` then reads the CSV as one channel.

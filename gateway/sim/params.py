@@ -17,7 +17,7 @@ G = 9.81  # m/s², the value CommonRoad's models use
 @dataclass(frozen=True)
 class VehicleParams:
     """One car. The default is the Lincoln MKZ: its figures override CommonRoad vehicle 2 (sources in
-    docs/simulator.md). `gateway.sim.world.vehicle_params` builds the others from CommonRoad's own sets."""
+    docs/simulator.md). `dbw_gateway.sim.world.vehicle_params` builds the others from CommonRoad's own sets."""
 
     name: str = "mkz"
     commonroad_set: int = 2                # vehiclemodels.parameters_vehicle<N> the dynamics start from
@@ -63,7 +63,7 @@ class PositionLoopParams:
     Kd = J·ωn·(2ζ + α) − b, Ki = J·α·ωn³. The set-point weight β = 1/(1 + 2ζα) puts the reference's zero
     on the real pole, so the response to the target is exactly the second-order one of (ωn, ζ): rise
     time and overshoot follow from them (tested), while load rejection keeps the full stiffness.
-    `gateway.sim.world` holds one set per vehicle and actuator kind, with their reasons.
+    `dbw_gateway.sim.world` holds one set per vehicle and actuator kind, with their reasons.
     """
 
     inertia_kg_m2: float = 0.10            # steering wheel (≈ 0.035) + motor rotor through the worm gear, at the column

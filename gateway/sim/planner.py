@@ -3,7 +3,7 @@
 Neither knows the actuator delay. Pure pursuit with a short look-ahead (small k) is lightly damped
 under the 0.2 s delay, with a long one well damped; Stanley (δ = ψe + atan(k·e / (k_soft + v)) at the
 front axle, Hoffmann et al. 2007) is lightly damped at a high gain k and well damped at a low one.
-Those families are what the evaluation sweeps (`gateway.sim.world.planner_family`).
+Those families are what the evaluation sweeps (`dbw_gateway.sim.world.planner_family`).
 """
 
 from __future__ import annotations

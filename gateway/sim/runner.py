@@ -37,7 +37,7 @@ class PollableGateway(Protocol):
 
 GatewayFactory = Callable[[can.BusABC, can.BusABC, Callable[[], float]], PollableGateway]
 
-REPO_CONFIG = resources.DEFAULT_CONFIG        # the embedded config (gateway/resources.py)
+DEFAULT_CONFIG = resources.DEFAULT_CONFIG        # the embedded config (gateway/resources.py)
 _run_ids = itertools.count()
 
 
@@ -68,7 +68,7 @@ def bridge_factory(planner_bus: can.BusABC, vehicle_bus: can.BusABC, clock) -> F
     return ForwardingBridge(planner_bus, vehicle_bus)
 
 
-def passthrough_gateway_factory(config_path: str | Path = REPO_CONFIG) -> GatewayFactory:
+def passthrough_gateway_factory(config_path: str | Path = DEFAULT_CONFIG) -> GatewayFactory:
     """The real `GatewayLoop` from `config_path` with no model: every command passes through unchanged."""
     from ..config import load_config
     from ..loop import build_gateway
@@ -81,7 +81,7 @@ def passthrough_gateway_factory(config_path: str | Path = REPO_CONFIG) -> Gatewa
     return factory
 
 
-def default_gateway_factory(config_path: str | Path = REPO_CONFIG) -> GatewayFactory:
+def default_gateway_factory(config_path: str | Path = DEFAULT_CONFIG) -> GatewayFactory:
     """The real gateway loop in pass-through. No fall-back: a gateway that cannot be built is an error,
     never a run that quietly goes without the gateway."""
     return passthrough_gateway_factory(config_path)
@@ -200,11 +200,11 @@ def run_lockstep(scenario: Scenario, settings: SimSettings | None = None,
     `gateway_factory=None` puts the real gateway loop in pass-through between planner and ECU (from
     config/gateway.yaml without a model). `log_path` writes the CAN traffic (python-can writer by
     suffix, stamped `log_start_s` + simulated time: 0 keeps the simulated time, the CLI passes
-    the wall clock; see `gateway.sim.logs` for channels); `trajectory_path` the ground-truth CSV.
+    the wall clock; see `dbw_gateway.sim.logs` for channels); `trajectory_path` the ground-truth CSV.
     """
     settings = settings or SimSettings()
     plant = Plant(scenario, settings)
-    factory = gateway_factory or default_gateway_factory(settings.config_path or REPO_CONFIG)
+    factory = gateway_factory or default_gateway_factory(settings.config_path or DEFAULT_CONFIG)
     logger = open_can_log(log_path, log_start_s) if log_path is not None else None
     planner_channel, vehicle_channel = _channel_names()
     if settings.shared_bus:  # one bus: the planner's and the gateway's command frames differ by ID

@@ -12,7 +12,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from gateway.config_input import MAX_CONFIG_BYTES, MAX_NODES, read_yaml  # noqa: E402
+from dbw_gateway.config_input import MAX_CONFIG_BYTES, MAX_NODES, read_yaml  # noqa: E402
 from tests.test_config_input import max_size_bodies  # noqa: E402
 
 

@@ -36,9 +36,9 @@ from onnx import TensorProto, helper, numpy_helper
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.config import load_config  # noqa: E402
-from gateway.loop import build_gateway, build_wiring  # noqa: E402
-from gateway.predictor import OnnxPredictor  # noqa: E402
+from dbw_gateway.config import load_config  # noqa: E402
+from dbw_gateway.loop import build_gateway, build_wiring  # noqa: E402
+from dbw_gateway.predictor import OnnxPredictor  # noqa: E402
 from tests.bench.common import Results, arguments, load_line, pct, summary, us  # noqa: E402
 from tests.onnx_models import make_metadata, write_mlp_model  # noqa: E402
 

@@ -42,11 +42,11 @@ import yaml
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.config import load_config  # noqa: E402
-from gateway.loop import build_gateway  # noqa: E402
-from gateway.realtime import GIL_SWITCH_INTERVAL_S, RealtimeSettings, apply  # noqa: E402
-from gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
-from gateway.telemetry.settings import TelemetrySettings  # noqa: E402
+from dbw_gateway.config import load_config  # noqa: E402
+from dbw_gateway.loop import build_gateway  # noqa: E402
+from dbw_gateway.realtime import GIL_SWITCH_INTERVAL_S, RealtimeSettings, apply  # noqa: E402
+from dbw_gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
+from dbw_gateway.telemetry.settings import TelemetrySettings  # noqa: E402
 from tests.bench.common import CpuHogs, Results, arguments, load_line, pct, us  # noqa: E402
 from tests.bench.relay import BareRelay  # noqa: E402
 from tests.support_daemon import NotifyListener, RemoteCanServer, wait_until  # noqa: E402
@@ -326,7 +326,7 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
                 notifies[name] = notify
                 config = shipped_config(tmp, {"planner": {"interface": "remote", "channel": pair[0].url},
                                               "vehicle": {"interface": "remote", "channel": pair[1].url}}, name)
-                procs[name] = subprocess.Popen([sys.executable, "-m", "gateway.cli", "-v", "run", "--config",
+                procs[name] = subprocess.Popen([sys.executable, "-m", "dbw_gateway.cli", "-v", "run", "--config",
                                                 str(config)], stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
                                                env={**env, "NOTIFY_SOCKET": notify.address})
             else:

@@ -31,10 +31,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.config import load_config  # noqa: E402
-from gateway.loop import build_gateway  # noqa: E402
-from gateway.realtime import RealtimeSettings, apply  # noqa: E402
-from gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
+from dbw_gateway.config import load_config  # noqa: E402
+from dbw_gateway.loop import build_gateway  # noqa: E402
+from dbw_gateway.realtime import RealtimeSettings, apply  # noqa: E402
+from dbw_gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
 from tests.bench.common import Results, arguments, load_line  # noqa: E402
 from tests.support_config import config_data, error_model, write_config  # noqa: E402
 
@@ -70,7 +70,7 @@ class Sink:
 
 
 def publisher(status_provider=None) -> TelemetryPublisher:
-    from gateway.telemetry.settings import TelemetrySettings
+    from dbw_gateway.telemetry.settings import TelemetrySettings
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

@@ -16,7 +16,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.predictor import load_predictor  # noqa: E402
+from dbw_gateway.predictor import load_predictor  # noqa: E402
 
 ROUNDS = 20
 CALLS_PER_ROUND = 2000

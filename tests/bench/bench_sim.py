@@ -23,9 +23,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.sim.plant import Plant, SimSettings  # noqa: E402
-from gateway.sim.runner import bridge_factory, run_lockstep  # noqa: E402
-from gateway.sim.scenarios import get_scenario  # noqa: E402
+from dbw_gateway.sim.plant import Plant, SimSettings  # noqa: E402
+from dbw_gateway.sim.runner import bridge_factory, run_lockstep  # noqa: E402
+from dbw_gateway.sim.scenarios import get_scenario  # noqa: E402
 from tests.bench.common import Results, arguments, load_line  # noqa: E402
 
 REPEATS = 3

@@ -31,7 +31,7 @@ from tests.bench.common import Results, arguments, load_line  # noqa: E402
 BUDGET_S = 1.0
 READY_TIMEOUT_S = 30.0
 # Packages `dbw-gateway run` has no use for (simulator, learning, evaluation, tools, training stacks).
-NOT_FOR_THE_DAEMON = ("gateway.sim", "gateway.learn", "gateway.evaluate", "tools", "torch", "sklearn",
+NOT_FOR_THE_DAEMON = ("dbw_gateway.sim", "dbw_gateway.learn", "dbw_gateway.evaluate", "dbw_gateway.tools", "torch", "sklearn",
                       "scipy", "matplotlib", "pandas", "dask", "asammdf", "onnx")
 FLOOR_CODE = ("import os, socket\n"
               "s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)\n"
@@ -41,7 +41,7 @@ FLOOR_CODE = ("import os, socket\n"
 def daemon_command() -> list[str]:
     """The console script as installed (it imports `gateway` from PYTHONPATH = this tree)."""
     script = Path(sys.executable).with_name("dbw-gateway")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "gateway.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "dbw_gateway.cli"]
 
 
 def time_to_ready(command: list[str], env: dict[str, str], tmp: Path, stderr=subprocess.DEVNULL) -> tuple[float, str]:
@@ -110,7 +110,7 @@ def main() -> int:
         for _ in range(runs):
             gateway_s.append(time_to_ready(daemon, env, tmp)[0])
             floor_s.append(time_to_ready(floor, env, tmp)[0])
-        _, importtime = time_to_ready([sys.executable, "-X", "importtime", "-m", "gateway.cli", "run", "--config",
+        _, importtime = time_to_ready([sys.executable, "-X", "importtime", "-m", "dbw_gateway.cli", "run", "--config",
                                        str(config)], env, tmp, stderr=None)
     g, f = np.array(gateway_s), np.array(floor_s)
     import_s, heavy = heavy_imports(importtime)

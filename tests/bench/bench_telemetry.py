@@ -24,10 +24,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from gateway.telemetry import schema  # noqa: E402
-from gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
-from gateway.telemetry.settings import TelemetrySettings  # noqa: E402
-from gateway.telemetry.zenoh_session import open_session  # noqa: E402
+from dbw_gateway.telemetry import schema  # noqa: E402
+from dbw_gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
+from dbw_gateway.telemetry.settings import TelemetrySettings  # noqa: E402
+from dbw_gateway.telemetry.zenoh_session import open_session  # noqa: E402
 
 
 def free_port() -> int:
@@ -37,7 +37,7 @@ def free_port() -> int:
 
 
 def core_record(i: int) -> dict:
-    """The shape and size of gateway.core's record."""
+    """The shape and size of dbw_gateway.core's record."""
     return {"t": time.monotonic(), "u2": 0.0123 * i, "e_hat": 0.00456, "u1": 0.00182, "u": 0.01412,
             "mode": "PI", "reason": "", "angle": 0.0119, "torque": 0.5, "speed": 8.3333,
             "yaw_rate_desired": 0.0031, "latency_s": 2.1e-5, "unix_send": time.time()}
@@ -106,7 +106,7 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.jsonl"
-        proc = subprocess.Popen([sys.executable, "-m", "tools.record", "-o", str(out), "--key", "cycle",
+        proc = subprocess.Popen([sys.executable, "-m", "dbw_gateway.tools.record", "-o", str(out), "--key", "cycle",
                                  "--connect", endpoint, "--count", "500"], cwd=REPO,
                                 stderr=subprocess.PIPE, text=True)
         while not publisher.has_subscribers():

@@ -44,7 +44,7 @@ class BareRelay:
 
 def main(argv: list[str]) -> int:
     sys.path.insert(0, str(REPO))
-    from gateway.realtime import apply_from_environment
+    from dbw_gateway.realtime import apply_from_environment
 
     planner, vehicle = (can.Bus(interface="remote", channel=url) for url in argv[:2])
     stop = threading.Event()
