@@ -210,7 +210,7 @@ def _configured_gateway_factory(config_path: Path, model: bool = True, publisher
 
             publisher = make_telemetry(config.telemetry, status_provider=gateway.status)
             publishers.append(publisher)
-            dbw_gateway.telemetry = publisher
+            gateway.telemetry = publisher
         return gateway
 
     return factory
