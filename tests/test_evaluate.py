@@ -62,6 +62,8 @@ def test_headline_command_writes_the_report(tmp_path):
     assert data["warmup"]["duration_s"] > 0 and (out / "warmup_g.png").stat().st_size > 0
     for name in ("path.png", "steering.png", "error.png", "summary.md"):
         assert (out / name).stat().st_size > 0
+    summary = (out / "summary.md").read_text()
+    assert "All gateways at the rule's look-ahead" in summary and "u1 applied [% of cycles]" in summary
     assert "max path-tracking error improvement" in proc.stdout
 
 
@@ -74,6 +76,9 @@ def test_sweep_command_classifies_each_case(tmp_path):
     data = json.loads((out / "sweep.json").read_text())
     (row,) = data["rows"]
     assert row["variant"] == "tdnn" and row["verdict"] in VERDICTS
+    # the figure: one cell per speed x delay, coloured by that verdict, linked from the summary
+    assert (out / "sweep.png").stat().st_size > 0 and data["figure"].endswith("sweep.png")
+    assert "![sweep](sweep.png)" in (out / "summary.md").read_text()
 
 
 def test_tuning_refuses_evaluation_seeds(tmp_path):
@@ -98,6 +103,10 @@ def test_demo_prints_the_headline_and_writes_figures(tmp_path):
     assert "learned gain g after the warm-up" in proc.stdout
     assert "paper's pairing (both at the rule's k)" in proc.stdout and "each side at its own best k" in proc.stdout
     assert (tmp_path / "demo" / "path.png").is_file() and (tmp_path / "demo" / "warmup_g.png").is_file()
+    # the summary's table rows are each there once (the rule's k is in the planner-family table only)
+    rows = [line for line in (tmp_path / "demo" / "summary.md").read_text().splitlines()
+            if line.startswith("| 0.") or line.startswith("| 1.")]
+    assert rows and len(rows) == len(set(rows))
 
 
 def test_hard_braking_into_the_u_turn_fades_the_correction_out():

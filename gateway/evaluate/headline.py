@@ -39,6 +39,7 @@ FAMILY_COLUMNS = [
     ("rms_lateral_error_m", "RMS e [m]", "{:.3f}"),
     ("peak_abs_lateral_accel_m_s2", "peak a_lat [m/s²]", "{:.2f}"),
     ("cones_hit", "cones hit", "{:.1f}"),
+    ("applied_pct", "u1 applied [% of cycles]", "{:.0f}"),
 ]
 
 
@@ -168,8 +169,13 @@ def pairing_lines(pairings: dict) -> list[str]:
 def render_summary(data: dict) -> str:
     p = data["protocol"]
     rows = sorted(data["rows"], key=lambda r: (r["lookahead_gain_s"], r["variant"] != ORIGINAL, r["variant"]))
+    for r in rows:
+        if r["variant"] != ORIGINAL:   # an inactive gateway (u1 held at 0) reads as +0.0: say so in the table
+            r["applied_pct"] = 100.0 * r.get("applied_share", 0.0)
     rule_rows = [r for r in rows if r["lookahead_gain_s"] == p["rule_lookahead_gain_s"]]
     family_rows = [r for r in rows if r["variant"] in (ORIGINAL, "tdnn")]
+    # with only the original and the TDNN (the demo), the rule's rows are already in the family table
+    other_gateways = any(r["variant"] not in (ORIGINAL, "tdnn") for r in rule_rows)
     lines = [
         "# Closed-loop evaluation: ISO 3888-1 double lane change",
         "",
@@ -187,10 +193,8 @@ def render_summary(data: dict) -> str:
         "",
         f"Every compensated run follows a warm-up drive in the same gateway ({_warmup_text(data)}).",
         "",
-        "## All gateways at the rule's look-ahead",
-        "",
-        markdown_table(rule_rows, FAMILY_COLUMNS),
-        "",
+        *(["## All gateways at the rule's look-ahead", "", markdown_table(rule_rows, FAMILY_COLUMNS), ""]
+          if other_gateways else []),
         "## Planner family, from lightly to well damped (original vs TDNN)",
         "",
         markdown_table(family_rows, FAMILY_COLUMNS),

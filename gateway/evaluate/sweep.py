@@ -77,10 +77,59 @@ COLUMNS = [
 ]
 
 
+VERDICT_COLOURS = {"better": "#2a9d4b", "same": "#bbbbbb", "worse": "#d1492e", "inactive": "#ffffff",
+                   "diverged": "#6b2e91", "baseline diverged": "#333333"}
+
+
+def plot_sweep(table: list[dict], path: Path, variant: str = "tdnn") -> Path:
+    """One panel per scenario × dynamics: speed (x) × delay (y), each cell the max-error improvement of
+    the seed mean, coloured by its verdict. An inactive cell is white: the gateway stayed out (the speed
+    band or the adaptation held u1 at 0), which is not a success."""
+    from .report import _plt
+
+    rows = [r for r in table if r["variant"] == variant]
+    scenarios = sorted({r["scenario"] for r in rows}) or [""]
+    dynamics = sorted({r["dynamics"] for r in rows}) or [""]
+    speeds = sorted({r["speed_kmh"] for r in rows})
+    delays = sorted({r["delay_s"] for r in rows})
+    plt = _plt()
+    fig, axes = plt.subplots(len(dynamics), len(scenarios), figsize=(3.2 * len(scenarios) + 0.6,
+                                                                     2.9 * len(dynamics) + 0.9), squeeze=False)
+    for ax, (dyn, scenario) in zip(axes.flat, [(d, sc) for d in dynamics for sc in scenarios]):
+        cells = {(r["speed_kmh"], r["delay_s"]): r for r in rows if (r["scenario"], r["dynamics"]) == (scenario, dyn)}
+        for i, v in enumerate(speeds):
+            for j, d in enumerate(delays):
+                row = cells.get((v, d))
+                if row is None:
+                    continue
+                verdict = str(row["verdict"]).lower()
+                ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, edgecolor="0.4", lw=0.6,
+                                           facecolor=VERDICT_COLOURS.get(verdict, "#eeeeee")))
+                label = ("off" if verdict == "inactive"
+                         else f"{round(row['max_abs_lateral_error_m_improvement_of_mean_pct']) + 0:+d}")
+                ax.text(i, j, label, ha="center", va="center", fontsize=8,
+                        color="white" if verdict in ("diverged", "baseline diverged") else "black")
+        ax.set_xlim(-0.5, len(speeds) - 0.5)
+        ax.set_ylim(-0.5, len(delays) - 0.5)
+        ax.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
+        ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
+        ax.set_xlabel("speed [km/h]")
+        ax.set_ylabel("actuator delay τ [s]")
+        ax.set_title(f"{scenario}, vehicle model {dyn}", fontsize=10)
+    handles = [plt.Rectangle((0, 0), 1, 1, facecolor=c, edgecolor="0.4") for c in VERDICT_COLOURS.values()]
+    fig.legend(handles, list(VERDICT_COLOURS), loc="lower center", ncol=len(VERDICT_COLOURS), fontsize=8,
+               frameon=False)
+    fig.suptitle(f"Sweep: max-error improvement of {variant} vs original [%] (off = inactive)", fontsize=11)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))     # room for the legend below and the title above
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: int | None, progress: bool,
               baselines_dir: Path | None, variants: list[str] | None, seeds=None, speeds=None, delays=None,
-              dynamics=None, scenarios=None, quiet: bool = False,
-               warmup: Warmup | None = None) -> dict:
+              dynamics=None, scenarios=None, quiet: bool = False, figures: bool = True,
+              warmup: Warmup | None = None) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     names = variants or default_variants(base, baselines_dir)
     chosen = build_variants(base, names, out_dir, baselines_dir)
@@ -106,6 +155,9 @@ def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: in
                          "rate_worse_pct": RATE_WORSE_PCT,
                          "diverged_max_error_m": DIVERGED_MAX_ERROR_M},
             "verdicts": counts, "rows": table, "originals": list(originals.values())}
+    figure = (plot_sweep(table, out_dir / "sweep.png") if figures and any(r["variant"] == "tdnn" for r in table)
+              else None)
+    data["figure"] = str(figure) if figure else None
     text = "\n".join([
         "# Robustness sweep", "",
         f"Seeds {data['protocol']['seeds']}, means over seeds; improvement of the seed-mean vs original. "
@@ -113,6 +165,7 @@ def run_sweep(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: in
         f"speed from the tuning rule: {data['protocol']['lookahead_by_speed']}.", "",
         "Verdicts: " + "; ".join(f"{v}: " + ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
                                  for v, c in counts.items()), "",
+        *([f"![sweep]({figure.name})", ""] if figure else []),
         markdown_table(table, COLUMNS), ""])
     write_report(out_dir, "sweep.json", data, text, quiet)
     return data
