@@ -95,7 +95,7 @@ def plot_sweep(table: list[dict], path: Path, variant: str = "tdnn") -> Path:
     plt = _plt()
     fig, axes = plt.subplots(len(dynamics), len(scenarios), figsize=(3.2 * len(scenarios) + 0.6,
                                                                      2.9 * len(dynamics) + 0.9), squeeze=False)
-    for ax, (dyn, scenario) in zip(axes.flat, [(d, sc) for d in dynamics for sc in scenarios]):
+    for ax, (dyn, scenario) in zip(axes.flat, [(d, sc) for d in dynamics for sc in scenarios], strict=True):
         cells = {(r["speed_kmh"], r["delay_s"]): r for r in rows if (r["scenario"], r["dynamics"]) == (scenario, dyn)}
         for i, v in enumerate(speeds):
             for j, d in enumerate(delays):
