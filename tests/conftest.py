@@ -60,6 +60,27 @@ def vcan0_problem() -> str | None:
     return None
 
 
+@pytest.fixture()
+def servers(tmp_path: Path):
+    """Two python-can-remote servers on 127.0.0.1, (planner, vehicle), for a daemon test's buses."""
+    from tests.support_daemon import RemoteCanServer
+
+    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
+    yield planner, vehicle
+    planner.stop()
+    vehicle.stop()
+
+
+@pytest.fixture()
+def notify():
+    """The test as systemd: a NotifyListener whose address goes into the daemon's NOTIFY_SOCKET."""
+    from tests.support_daemon import NotifyListener
+
+    listener = NotifyListener()
+    yield listener
+    listener.close()
+
+
 @pytest.fixture
 def rig(tmp_path: Path):
     """A real gateway publishing telemetry on loopback Zenoh (tests/telemetry_support.GatewayRig).

@@ -1,10 +1,14 @@
 """The real daemon as a child process, and what plays its surroundings: python-can-remote bus
-servers on 127.0.0.1, systemd's notify socket, and a scripted planner and ECU at 20 Hz."""
+servers on 127.0.0.1, systemd's notify socket, and a scripted planner and ECU at 20 Hz.
+
+A test runs the daemon with `with run_daemon(config, log, notify=...) as proc:` (started, READY=1,
+always stopped); the `servers` and `notify` fixtures are in tests/conftest.py."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -12,6 +16,7 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -36,6 +41,19 @@ def wait_until(predicate, timeout: float, what: str, interval: float = 0.02):
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def paced(period_s: float, stop: threading.Event) -> Iterator[None]:
+    """Yield once every `period_s` on a fixed grid until `stop` is set.
+
+    A planner and an ECU send at a fixed rate: the next tick is due a period after the previous one was
+    due, not after the work, so the scripted 20 Hz neither drifts with the sending time nor stalls a
+    close() (the wait is on `stop`)."""
+    next_t = time.monotonic()
+    while not stop.is_set():
+        yield
+        next_t += period_s
+        stop.wait(max(0.0, next_t - time.monotonic()))
 
 
 class RemoteCanServer:
@@ -152,8 +170,7 @@ class Drive:
 
     def _tick(self) -> None:
         count = 0
-        next_t = time.monotonic()
-        while not self._stop.is_set():
+        for _ in paced(CYCLE_S, self._stop):
             values = {**REPORT, "ANGLE": self.angle_deg, **self.report_signals}
             self.ecu.send(can.Message(arbitration_id=0x065, is_extended_id=False, data=self.report.encode(values)))
             if self.send_commands:
@@ -161,8 +178,6 @@ class Drive:
                 self.planner.send(can.Message(arbitration_id=0x064, is_extended_id=False, data=data))
                 self.sent_counts.append(count % 256)
                 count += 1
-            next_t += CYCLE_S
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def _read(self, bus: can.BusABC, is_ecu: bool) -> None:
         while not self._stop.is_set():
@@ -207,6 +222,8 @@ def gateway_config(tmp_path: Path, planner: RemoteCanServer, vehicle: RemoteCanS
 
 
 def start_gateway(config: Path, log_path: Path, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """`dbw-gateway -v run --config CONFIG`, stdout and stderr into `log_path`; no wait, no stop
+    (run_daemon does both)."""
     log = open(log_path, "w")  # noqa: SIM115 - the child owns it
     proc = subprocess.Popen([*GATEWAY, "-v", "run", "--config", str(config)], stdout=log,
                             stderr=subprocess.STDOUT, cwd=REPO, env={**os.environ, **(env or {})})
@@ -215,6 +232,83 @@ def start_gateway(config: Path, log_path: Path, env: dict[str, str] | None = Non
 
 
 def stop_process(proc: subprocess.Popen) -> None:
+    """SIGKILL and reap, if still running: a teardown for a process whose own stop is not under test."""
     if proc.poll() is None:
         proc.kill()
         proc.wait()
+
+
+def _tail(path: Path, lines: int = 40) -> str:
+    """The last lines of a daemon's log, for a failure message (the whole log of a flood test is long)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError as exc:
+        return f"({path}: {exc.strerror})"
+    return "\n".join(text.splitlines()[-lines:])
+
+
+class Daemon:
+    """A running `dbw-gateway -v run` child: its process, and its log (stdout and stderr, one file)."""
+
+    def __init__(self, proc: subprocess.Popen, log_path: Path) -> None:
+        self.proc = proc
+        self.log_path = log_path
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def send_signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def wait(self, timeout: float) -> int:
+        """The exit code; subprocess.TimeoutExpired when it is still running after `timeout` s."""
+        return self.proc.wait(timeout)
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGTERM (what systemd sends), then SIGKILL if it has not exited within `timeout` s: the
+        teardown of a test, so that a hung shutdown neither leaks the process nor hangs the suite."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+@contextlib.contextmanager
+def run_daemon(config: Path, log_path: Path, *, notify: NotifyListener | None = None,
+               watchdog_usec: int | None = None, ready_timeout: float = 30.0,
+               stop_timeout: float = 15.0) -> Iterator[Daemon]:
+    """The real daemon for the length of a `with` block: started, ready, and always stopped.
+
+    With `notify` the test plays systemd (NOTIFY_SOCKET, and WATCHDOG_USEC when given) and the block
+    begins once the process has sent a new READY=1; it fails at once, with the log, if the process
+    exits first. Without `notify` there is no readiness signal: the block begins at the start and the
+    test waits for what it needs (frames through the gateway). On leaving the block a process still
+    running gets Daemon.stop(stop_timeout); when the block raised, the log's tail goes to stderr, which
+    pytest shows with the failure."""
+    env = {} if notify is None else {"NOTIFY_SOCKET": notify.address}
+    if watchdog_usec is not None:
+        env["WATCHDOG_USEC"] = str(watchdog_usec)
+    readies = 0 if notify is None else notify.count("READY", "1")
+    daemon = Daemon(start_gateway(config, log_path, env), log_path)
+    try:
+        if notify is not None:
+            wait_until(lambda: notify.count("READY", "1") > readies or daemon.poll() is not None,
+                       ready_timeout, "READY=1")
+            assert daemon.poll() is None, f"exited {daemon.poll()} before READY=1:\n{_tail(log_path)}"
+        yield daemon
+    except BaseException:
+        print(f"--- {log_path} (the daemon's last lines)\n{_tail(log_path)}", file=sys.stderr)
+        raise
+    finally:
+        daemon.stop(stop_timeout)

@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import time
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ from tests.support_config import (
     free_port,
     write_config,
 )
-from tests.support_daemon import (  # noqa: F401 - REPORT, COMMAND, CYCLE_S, KP: old import path, as above
+from tests.support_daemon import (  # noqa: F401 - old import paths (REPORT ... stop_process), as above
     COMMAND,
     CYCLE_S,
     GATEWAY,
@@ -35,29 +36,13 @@ from tests.support_daemon import (  # noqa: F401 - REPORT, COMMAND, CYCLE_S, KP:
     NotifyListener,
     RemoteCanServer,
     gateway_config,
+    run_daemon,
     start_gateway,
     stop_process,
     wait_until,
 )
 
-
-@pytest.fixture()
-def servers(tmp_path: Path):
-    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
-    yield planner, vehicle
-    planner.stop()
-    vehicle.stop()
-
-
-@pytest.fixture()
-def notify():
-    listener = NotifyListener()
-    yield listener
-    listener.close()
-
-
-def _env(notify: NotifyListener, watchdog_usec: int = 400_000) -> dict[str, str]:
-    return {"NOTIFY_SOCKET": notify.address, "WATCHDOG_USEC": str(watchdog_usec)}
+# servers (planner, vehicle) and notify: fixtures in tests/conftest.py
 
 
 # ------------------------------------------------------------------------------------------ tests
@@ -66,11 +51,8 @@ def _env(notify: NotifyListener, watchdog_usec: int = 400_000) -> dict[str, str]
 @pytest.mark.slow
 def test_ready_watchdog_status_and_clean_sigterm(tmp_path: Path, servers, notify) -> None:
     planner, vehicle = servers
-    proc = start_gateway(gateway_config(tmp_path, planner, vehicle), tmp_path / "gw.log", _env(notify))
-    drive = None
-    try:
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
-        drive = Drive(planner, vehicle)
+    with run_daemon(gateway_config(tmp_path, planner, vehicle), tmp_path / "gw.log", notify=notify,
+                    watchdog_usec=400_000) as proc, closing(Drive(planner, vehicle)) as drive:
         drive.wait_for_scmd(12.0)   # 10 + 0.4·(10 − 5): the model and compensator are in the loop
         wait_until(lambda: notify.count("WATCHDOG", "1") >= 3, 5.0, "three WATCHDOG=1 pings")
 
@@ -84,13 +66,9 @@ def test_ready_watchdog_status_and_clean_sigterm(tmp_path: Path, servers, notify
         assert counts == drive.sent_counts[drive.sent_counts.index(counts[0]):][:len(counts)]
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(15) == 0
-    finally:
-        if drive:
-            drive.close()
-        stop_process(proc)
     assert notify.count("STOPPING", "1") == 1
     assert notify.keys_in_order()[0] == "READY" and notify.keys_in_order()[-1] == "STOPPING"
-    log = (tmp_path / "gw.log").read_text()
+    log = proc.log()
     assert "Traceback" not in log and "stopped" in log
 
 
@@ -99,18 +77,15 @@ def test_sighup_keeps_the_old_config_on_error_and_switches_on_a_good_one(tmp_pat
     planner, vehicle = servers
     config = gateway_config(tmp_path, planner, vehicle)
     good_text = config.read_text()
-    proc = start_gateway(config, tmp_path / "gw.log", _env(notify, 2_000_000))
-    drive = None
-    try:
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
-        drive = Drive(planner, vehicle)
+    with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=2_000_000) as proc, \
+            closing(Drive(planner, vehicle)) as drive:
         drive.wait_for_scmd(12.0)
 
         # 1. a broken config (an unknown key): refused, the old one keeps running
         config.write_text(good_text.replace("kp: 0.4", "kp: 0.4\n  kq: 1.0"))
         proc.send_signal(signal.SIGHUP)
-        wait_until(lambda: "reload refused" in (tmp_path / "gw.log").read_text(), 10.0, "reload refused")
-        assert "compensator.kq: unknown key" in (tmp_path / "gw.log").read_text()
+        wait_until(lambda: "reload refused" in proc.log(), 10.0, "reload refused")
+        assert "compensator.kq: unknown key" in proc.log()
         wait_until(lambda: notify.count("READY", "1") >= 2, 5.0, "READY=1 after the refused reload")
         t = time.monotonic()
         time.sleep(0.5)
@@ -121,7 +96,7 @@ def test_sighup_keeps_the_old_config_on_error_and_switches_on_a_good_one(tmp_pat
         # 2. a broken model (sha256 pinned to something else): refused as well
         config.write_text(good_text.replace("sha256: null", "sha256: " + "ab" * 32))
         proc.send_signal(signal.SIGHUP)
-        wait_until(lambda: "sha256 mismatch" in (tmp_path / "gw.log").read_text(), 10.0, "sha256 refusal")
+        wait_until(lambda: "sha256 mismatch" in proc.log(), 10.0, "sha256 refusal")
         t = time.monotonic()
         time.sleep(0.3)
         assert all(abs(v - 12.0) < 0.051 for v in drive.scmd_since(t))
@@ -134,11 +109,7 @@ def test_sighup_keeps_the_old_config_on_error_and_switches_on_a_good_one(tmp_pat
         assert notify.count("RELOADING", "1") == 3
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(15) == 0
-    finally:
-        if drive:
-            drive.close()
-        stop_process(proc)
-    assert "reloaded" in (tmp_path / "gw.log").read_text()
+    assert "reloaded" in proc.log()
 
 
 @pytest.mark.slow
@@ -149,9 +120,7 @@ def test_a_bus_that_stays_away_is_waited_for_then_exit_3(tmp_path: Path, servers
     config = gateway_config(tmp_path, planner, vehicle)
     text = config.read_text().replace("buses:\n", "buses:\n  wait_s: 3.0\n", 1)
     config.write_text(text)
-    proc = start_gateway(config, tmp_path / "gw.log", _env(notify, 400_000))
-    try:
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
+    with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=400_000) as proc:
         planner.stop()                      # the planner-side bus goes away for good
         wait_until(lambda: any("waiting" in m.get("STATUS", "") for m in list(notify.messages)), 10.0,
                    "STATUS= saying the gateway waits for the bus")
@@ -159,24 +128,16 @@ def test_a_bus_that_stays_away_is_waited_for_then_exit_3(tmp_path: Path, servers
         time.sleep(0.6)
         assert proc.poll() is None and notify.count("WATCHDOG", "1") > pings   # waiting, and alive
         assert proc.wait(20) == 3           # BusUnavailable: Restart=on-failure, not the config code
-    finally:
-        stop_process(proc)
-    log = (tmp_path / "gw.log").read_text()
+    log = proc.log()
     assert "buses.planner: unavailable for 3 s" in log and "Traceback" not in log
 
 
 def test_abstract_notify_socket_gets_ready(tmp_path: Path, servers) -> None:
     planner, vehicle = servers
-    listener = NotifyListener(abstract=True)
-    proc = start_gateway(gateway_config(tmp_path, planner, vehicle), tmp_path / "gw.log",
-                         {"NOTIFY_SOCKET": listener.address})
-    try:
-        wait_until(lambda: listener.count("READY", "1"), 30.0, "READY=1 on an abstract socket")
+    with closing(NotifyListener(abstract=True)) as listener, \
+            run_daemon(gateway_config(tmp_path, planner, vehicle), tmp_path / "gw.log", notify=listener) as proc:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(15) == 0
-    finally:
-        stop_process(proc)
-        listener.close()
     assert listener.count("WATCHDOG") == 0   # no WATCHDOG_USEC: no pings
 
 
@@ -218,19 +179,12 @@ def test_telemetry_that_cannot_open_does_not_stop_steering_when_not_required(tmp
         taken.listen()
         config = gateway_config(tmp_path, planner, vehicle, telemetry_port=taken.getsockname()[1])
         config.write_text(config.read_text().replace("telemetry:\n", "telemetry:\n  required: false\n", 1))
-        proc = start_gateway(config, tmp_path / "gw.log", _env(notify))
-        drive = None
-        try:
-            wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
-            drive = Drive(planner, vehicle)
+        with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=400_000) as proc, \
+                closing(Drive(planner, vehicle)) as drive:
             drive.wait_for_scmd(12.0)
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(15) == 0
-        finally:
-            if drive:
-                drive.close()
-            stop_process(proc)
-    log = (tmp_path / "gw.log").read_text()
+    log = proc.log()
     assert "telemetry off (telemetry.required is false): telemetry: cannot open a Zenoh session" in log
 
 

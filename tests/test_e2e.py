@@ -11,6 +11,7 @@ import math
 import signal
 import threading
 import time
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -19,15 +20,7 @@ import yaml
 from dbw_gateway.telemetry import schema
 from dbw_gateway.telemetry.zenoh_session import open_session
 from tests.support_config import free_port
-from tests.support_daemon import (
-    Drive,
-    NotifyListener,
-    RemoteCanServer,
-    gateway_config,
-    start_gateway,
-    stop_process,
-    wait_until,
-)
+from tests.support_daemon import Drive, gateway_config, run_daemon, wait_until
 
 VEHICLE = "e2e"
 
@@ -70,21 +63,15 @@ class Subscriber:
 
 
 @pytest.mark.slow
-def test_end_to_end_over_remote_can_and_zenoh(tmp_path: Path) -> None:
-    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
+def test_end_to_end_over_remote_can_and_zenoh(tmp_path: Path, servers, notify) -> None:
+    planner, vehicle = servers
     port = free_port()
     config = gateway_config(tmp_path, planner, vehicle, telemetry_port=port)
     data = yaml.safe_load(config.read_text())
     data["telemetry"]["vehicle_id"] = VEHICLE
     config.write_text(yaml.safe_dump(data, sort_keys=False))
-    notify = NotifyListener()
-    proc = start_gateway(config, tmp_path / "gw.log", {"NOTIFY_SOCKET": notify.address})
-    drive = sub = None
-    try:
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
-        sub = Subscriber(f"tcp/127.0.0.1:{port}")
-        drive = Drive(planner, vehicle)
-
+    with run_daemon(config, tmp_path / "gw.log", notify=notify) as proc, \
+            closing(Subscriber(f"tcp/127.0.0.1:{port}")) as sub, closing(Drive(planner, vehicle)) as drive:
         # compensated: on the wire 10 + 0.4·5 = 12 deg, in telemetry the same in rad
         drive.wait_for_scmd(12.0)
         def compensated() -> list[dict]:
@@ -131,13 +118,4 @@ def test_end_to_end_over_remote_can_and_zenoh(tmp_path: Path) -> None:
 
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(15) == 0
-    finally:
-        if drive:
-            drive.close()
-        if sub:
-            sub.close()
-        stop_process(proc)
-        notify.close()
-        planner.stop()
-        vehicle.stop()
-    assert "Traceback" not in (tmp_path / "gw.log").read_text()
+    assert "Traceback" not in proc.log()

@@ -1,7 +1,7 @@
 """Fault injection on the real `dbw-gateway run` process: each fault an adversarial test found,
 reproduced against the daemon, and what the gateway must do instead.
 
-Buses are python-can-remote servers on 127.0.0.1 (tests/test_daemon.py's helpers), telemetry is
+Buses are python-can-remote servers on 127.0.0.1 (tests/support_daemon.py), telemetry is
 real Zenoh on loopback, and this test plays systemd (NOTIFY_SOCKET, WATCHDOG_USEC). The whole file
 runs in well under five minutes (`pytest tests/test_faults.py --durations=0`).
 """
@@ -18,47 +18,33 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
 import cantools
-import pytest
 import zenoh
 
-from tests.test_config import DBC, free_port
-from tests.test_config_input import alias_bomb
-from tests.test_daemon import (
+from tests.support_config import DBC, free_port
+from tests.support_daemon import (
     REPORT,
+    Daemon,
     NotifyListener,
     RemoteCanServer,
     gateway_config,
-    start_gateway,
-    stop_process,
+    paced,
+    run_daemon,
     wait_until,
 )
+from tests.test_config_input import alias_bomb
 
 CYCLE_S = 0.05            # the planner commands at 20 Hz
 STALENESS_S = 0.1         # limits.staleness_s of the example config
 
 
-def _env(notify: NotifyListener, watchdog_usec: int = 1_000_000) -> dict[str, str]:
-    return {"NOTIFY_SOCKET": notify.address, "WATCHDOG_USEC": str(watchdog_usec)}
+WATCHDOG_USEC = 1_000_000  # WatchdogSec 1 s: the daemon pings every 0.5 s
 
-
-@pytest.fixture()
-def servers(tmp_path: Path):
-    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
-    yield planner, vehicle
-    planner.stop()
-    vehicle.stop()
-
-
-@pytest.fixture()
-def notify():
-    listener = NotifyListener()
-    yield listener
-    listener.close()
+# servers (planner, vehicle) and notify: fixtures in tests/conftest.py
 
 
 def log_text(tmp_path: Path, name: str = "gw.log") -> str:
@@ -98,8 +84,7 @@ class Car:
 
     def _tick(self) -> None:
         count = 0
-        next_t = time.monotonic()
-        while not self._stop.is_set():
+        for _ in paced(CYCLE_S, self._stop):
             if not self.paused:
                 with contextlib.suppress(Exception):   # a frozen or lost bus: keep the clock going
                     self.ecu.send(can.Message(arbitration_id=0x065, is_extended_id=False,
@@ -111,8 +96,6 @@ class Car:
                         self.planner.send(self.extra.pop(0))
                     self.planner.send(can.Message(arbitration_id=0x064, is_extended_id=False, data=data))
                 count += 1
-            next_t += CYCLE_S
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def _frames(self, bus: Callable[[], can.BusABC]):
         """Frames from one of the car's buses (read anew each time: a test may replace it) until
@@ -259,41 +242,40 @@ def test_zenoh_gateway_dials_no_gossiped_peer(tmp_path: Path, servers, notify) -
     """Peer B connects to the gateway, peer C only to B: the gateway must not dial C's listener."""
     planner, vehicle = servers
     port = free_port()
-    proc = start_gateway(gateway_config(tmp_path, planner, vehicle, telemetry_port=port), tmp_path / "gw.log",
-                         _env(notify))
-    peers = None
-    try:
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
+    with run_daemon(gateway_config(tmp_path, planner, vehicle, telemetry_port=port), tmp_path / "gw.log",
+                    notify=notify, watchdog_usec=WATCHDOG_USEC) as proc:
         b_port, c_port = free_port(), free_port()
         peers = subprocess.Popen([sys.executable, "-c", _PEERS_B_AND_C, f"tcp/127.0.0.1:{port}", str(b_port),
                                   str(c_port)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert peers.stdout is not None and peers.stdout.readline().strip() == "ready"
-        # B is connected to the gateway; give gossip (when on) several of its rounds to act
-        wait_until(lambda: _established(proc.pid, local_port=port) > 0, 10.0, "B connected to the gateway")
-        # with gossip on, the gateway dials C within a few seconds (1-4 s here); watch for 8 s
-        deadline = time.monotonic() + 8.0
-        while time.monotonic() < deadline:
-            assert _established(proc.pid, remote_port=c_port) == 0, "the gateway dialled a peer only gossip told it of"
-            time.sleep(0.1)
-    finally:
-        if peers is not None:
+        try:
+            assert peers.stdout is not None and peers.stdout.readline().strip() == "ready"
+            # B is connected to the gateway; give gossip (when on) several of its rounds to act
+            wait_until(lambda: _established(proc.pid, local_port=port) > 0, 10.0, "B connected to the gateway")
+            # with gossip on, the gateway dials C within a few seconds (1-4 s here); watch for 8 s
+            deadline = time.monotonic() + 8.0
+            while time.monotonic() < deadline:
+                assert _established(proc.pid, remote_port=c_port) == 0, \
+                    "the gateway dialled a peer only gossip told it of"
+                time.sleep(0.1)
+        finally:
             peers.kill()
             peers.wait()
-        stop_process(proc)
 
 
 # --------------------------------------------------------------------------------- the buses
 
 
+@contextlib.contextmanager
 def start(tmp_path: Path, planner: RemoteCanServer, vehicle: RemoteCanServer, notify: NotifyListener, *,
-          watchdog_usec: int = 1_000_000, telemetry_port: int | None = None, **bus_keys: object):
+          telemetry_port: int | None = None, **bus_keys: object) -> Iterator[tuple[Path, Daemon, Car]]:
+    """The daemon ready on the two buses (WatchdogSec 1 s; `bus_keys` added to its buses: section),
+    and the car driving it; on leaving, the car stops first, then the daemon (run_daemon)."""
     config = gateway_config(tmp_path, planner, vehicle, telemetry_port=telemetry_port)
     if bus_keys:
         with_keys(config, "buses", **bus_keys)
-    proc = start_gateway(config, tmp_path / "gw.log", _env(notify, watchdog_usec))
-    wait_until(lambda: notify.count("READY", "1") or proc.poll() is not None, 30.0, "READY=1")
-    assert proc.poll() is None, log_text(tmp_path)
-    return config, proc
+    with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=WATCHDOG_USEC) as proc, \
+            contextlib.closing(Car(planner, vehicle)) as car:
+        yield config, proc, car
 
 
 def test_frozen_vehicle_bus_is_detected_and_nothing_late_reaches_the_ecu(tmp_path: Path, servers, notify) -> None:
@@ -302,52 +284,46 @@ def test_frozen_vehicle_bus_is_detected_and_nothing_late_reaches_the_ecu(tmp_pat
     the few already handed to the socket before the freeze was detectable (issue 14: 210 commands
     reached the ECU up to 8.05 s late)."""
     planner, vehicle = servers
-    config, proc = start(tmp_path, planner, vehicle, notify)
-    car = Car(planner, vehicle)
-    try:
-        car.wait_compensated()
-        t_freeze = time.monotonic()
-        vehicle.proc.send_signal(signal.SIGSTOP)
-        time.sleep(3.0)
-        vehicle.proc.send_signal(signal.SIGCONT)
-        t_resume = time.monotonic()
-        car.wait_compensated(timeout=10.0, since=t_resume)   # it recovers by itself
-        time.sleep(0.5)
-        late = car.late(t_freeze, STALENESS_S)
-        # at 20 Hz, at most the commands of one staleness window (+1 in flight) can be in the socket
-        assert len(late) <= round(STALENESS_S / CYCLE_S) + 1, late
-        wait_until(lambda: any("silent" in s for s in status_lines(notify)) or True, 0.1, "status")
-        assert proc.poll() is None
-        assert t_resume - t_freeze >= 3.0
-    finally:
-        with contextlib.suppress(Exception):
+    with start(tmp_path, planner, vehicle, notify) as (_, proc, car):
+        try:
+            car.wait_compensated()
+            t_freeze = time.monotonic()
+            vehicle.proc.send_signal(signal.SIGSTOP)
+            time.sleep(3.0)
             vehicle.proc.send_signal(signal.SIGCONT)
-        car.close()
-        stop_process(proc)
+            t_resume = time.monotonic()
+            car.wait_compensated(timeout=10.0, since=t_resume)   # it recovers by itself
+            time.sleep(0.5)
+            late = car.late(t_freeze, STALENESS_S)
+            # at 20 Hz, at most the commands of one staleness window (+1 in flight) can be in the socket
+            assert len(late) <= round(STALENESS_S / CYCLE_S) + 1, late
+            wait_until(lambda: any("silent" in s for s in status_lines(notify)) or True, 0.1, "status")
+            assert proc.poll() is None
+            assert t_resume - t_freeze >= 3.0
+        finally:
+            with contextlib.suppress(Exception):
+                vehicle.proc.send_signal(signal.SIGCONT)
 
 
 def test_sigterm_ends_the_process_within_2_s_while_a_bus_is_frozen(tmp_path: Path, servers, notify) -> None:
     """A remote bus whose server is stopped never finishes its shutdown (issue 14: still running after
     10 s); the gateway abandons it and exits 0 within 2 s."""
     planner, vehicle = servers
-    _, proc = start(tmp_path, planner, vehicle, notify)
-    car = Car(planner, vehicle)
-    try:
-        car.wait_compensated()
-        vehicle.proc.send_signal(signal.SIGSTOP)
-        planner.proc.send_signal(signal.SIGSTOP)
-        time.sleep(0.5)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        code = proc.wait(10)
-        elapsed = time.monotonic() - t0
-        assert code == 0 and elapsed < 2.0, (code, elapsed)
-    finally:
-        for server in (planner, vehicle):
-            with contextlib.suppress(Exception):
-                server.proc.send_signal(signal.SIGCONT)
-        car.close()
-        stop_process(proc)
+    with start(tmp_path, planner, vehicle, notify) as (_, proc, car):
+        try:
+            car.wait_compensated()
+            vehicle.proc.send_signal(signal.SIGSTOP)
+            planner.proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            code = proc.wait(10)
+            elapsed = time.monotonic() - t0
+            assert code == 0 and elapsed < 2.0, (code, elapsed)
+        finally:
+            for server in (planner, vehicle):
+                with contextlib.suppress(Exception):
+                    server.proc.send_signal(signal.SIGCONT)
     assert notify.count("STOPPING", "1") == 1
     assert "did not close within" in log_text(tmp_path)
 
@@ -366,9 +342,7 @@ def test_a_lost_bus_is_waited_for_and_steering_resumes_when_it_returns(tmp_path:
     says so), re-opens it and compensates again; nothing reaches the ECU meanwhile (issue 14: exit 1,
     and with the start limit an 8 s outage left the unit failed)."""
     planner, vehicle = servers
-    _, proc = start(tmp_path, planner, vehicle, notify, wait_s=30.0)
-    car = Car(planner, vehicle)
-    try:
+    with start(tmp_path, planner, vehicle, notify, wait_s=30.0) as (_, proc, car):
         car.wait_compensated()
         vehicle.stop()
         wait_until(lambda: any("vehicle waiting" in s for s in status_lines(notify)), 10.0, "STATUS= waiting")
@@ -383,9 +357,6 @@ def test_a_lost_bus_is_waited_for_and_steering_resumes_when_it_returns(tmp_path:
         car.wait_compensated(timeout=15.0, since=t_back)
         assert proc.poll() is None
         wait_until(lambda: "buses" not in status_lines(notify)[-1], 3.0, "STATUS= with every bus up")
-    finally:
-        car.close()
-        stop_process(proc)
     log = log_text(tmp_path)
     assert "buses.vehicle: open again" in log and "Traceback" not in log
 
@@ -413,10 +384,8 @@ def test_sighup_with_each_bad_file_is_refused_fast_and_the_watchdog_stays_fed(tm
     the watchdog (WatchdogSec 1 s: pings every 0.5 s) never goes quiet for more than a ping and a bit
     (issue 14: the alias bomb silenced it for 8.5 s and wrote a 312 MB journal line)."""
     planner, vehicle = servers
-    config, proc = start(tmp_path, planner, vehicle, notify)
-    good = config.read_text()
-    car = Car(planner, vehicle)
-    try:
+    with start(tmp_path, planner, vehicle, notify) as (config, proc, car):
+        good = config.read_text()
         car.wait_compensated()
         t0 = time.monotonic()
         for name, content in bad_files(good).items():
@@ -432,9 +401,6 @@ def test_sighup_with_each_bad_file_is_refused_fast_and_the_watchdog_stays_fed(tm
         assert max_gap(watchdog_times(notify), t0, t1) < 1.0     # systemd would kill after WatchdogSec (1 s here) without a ping
         assert all(d["SCMD"] == 120 for d in car.commands_since(t0)[2:])   # the old config steered on
         config.write_text(good)
-    finally:
-        car.close()
-        stop_process(proc)
     lines = log_text(tmp_path).splitlines()
     assert max(len(line) for line in lines) < 1000
     assert "Traceback" not in log_text(tmp_path)
@@ -445,10 +411,8 @@ def test_a_reload_that_blocks_does_not_silence_the_watchdog(tmp_path: Path, serv
     that blocks, like a 10 MB file that took 4.8 s), WATCHDOG=1 keeps coming and steering goes on; the
     reload completes when the file arrives (issue 14: reload ran on the thread that pings)."""
     planner, vehicle = servers
-    config, proc = start(tmp_path, planner, vehicle, notify)
-    good = config.read_text()
-    car = Car(planner, vehicle)
-    try:
+    with start(tmp_path, planner, vehicle, notify) as (config, proc, car):
+        good = config.read_text()
         car.wait_compensated()
         config.unlink()
         os.mkfifo(config)
@@ -463,9 +427,6 @@ def test_a_reload_that_blocks_does_not_silence_the_watchdog(tmp_path: Path, serv
         wait_until(lambda: "reloaded" in log_text(tmp_path), 10.0, "the reload to finish")
         t2 = time.monotonic()
         wait_until(lambda: [d["SCMD"] for d in car.commands_since(t2)][-3:] == [110] * 3, 10.0, "kp 0.2")
-    finally:
-        car.close()
-        stop_process(proc)
 
 
 # --------------------------------------------------------------------------------- valid frames, counters
@@ -478,9 +439,7 @@ def test_valid_commands_pass_error_frames_show_and_counters_never_go_back(tmp_pa
     and telemetry; an extended-ID 0x064 is not forwarded; after a reload no counter is smaller."""
     planner, vehicle = servers
     port = free_port()
-    config, proc = start(tmp_path, planner, vehicle, notify, telemetry_port=port)
-    car = Car(planner, vehicle)
-    try:
+    with start(tmp_path, planner, vehicle, notify, telemetry_port=port) as (_, proc, car):
         car.wait_compensated()
         car.svel_raw = 255
         t0 = time.monotonic()
@@ -506,9 +465,6 @@ def test_valid_commands_pass_error_frames_show_and_counters_never_go_back(tmp_pa
         for key in ("frames_in", "frames_out", "cycles", "compensated", "error_frames"):
             assert after[key] >= before[key], key
         assert after["cycles"] > before["cycles"]
-    finally:
-        car.close()
-        stop_process(proc)
 
 
 # --------------------------------------------------------------------------------- telemetry
@@ -523,7 +479,8 @@ def test_a_taken_telemetry_port_stops_the_start_with_exit_4(tmp_path: Path, serv
         taken.listen()
         config = gateway_config(tmp_path, planner, vehicle, telemetry_port=taken.getsockname()[1])
         proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "run", "--config", str(config)],
-                              capture_output=True, text=True, timeout=60, env={**os.environ, **_env(notify)})
+                              capture_output=True, text=True, timeout=60,
+                              env={**os.environ, "NOTIFY_SOCKET": notify.address, "WATCHDOG_USEC": str(WATCHDOG_USEC)})
     assert proc.returncode == 4, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert len(errors) == 1 and "cannot open a Zenoh session" in errors[0]
@@ -535,27 +492,24 @@ def test_slow_subscribers_do_not_slow_steering(tmp_path: Path, servers, notify) 
     stay compensated; the publisher drops (and counts) what cannot be sent."""
     planner, vehicle = servers
     port = free_port()
-    _, proc = start(tmp_path, planner, vehicle, notify, telemetry_port=port)
-    car = Car(planner, vehicle)
     sessions = []
-    try:
-        car.wait_compensated()
-        for _ in range(3):
-            session = client_session(port)
-            session.declare_subscriber("dbw/**", lambda sample: time.sleep(0.2))
-            sessions.append(session)
-        t0 = time.monotonic()
-        time.sleep(3.0)
-        commands = car.commands_since(t0)
-        assert len(commands) >= 50 and all(d["SCMD"] == 120 for d in commands[1:])
-        arrivals = [ts for ts, _ in car.at_ecu if ts >= t0]
-        assert max(b - a for a, b in zip(arrivals, arrivals[1:], strict=False)) < 0.25
-    finally:
-        for session in sessions:
-            with contextlib.suppress(Exception):
-                session.close()
-        car.close()
-        stop_process(proc)
+    with start(tmp_path, planner, vehicle, notify, telemetry_port=port) as (_, _, car):
+        try:
+            car.wait_compensated()
+            for _ in range(3):
+                session = client_session(port)
+                session.declare_subscriber("dbw/**", lambda sample: time.sleep(0.2))
+                sessions.append(session)
+            t0 = time.monotonic()
+            time.sleep(3.0)
+            commands = car.commands_since(t0)
+            assert len(commands) >= 50 and all(d["SCMD"] == 120 for d in commands[1:])
+            arrivals = [ts for ts, _ in car.at_ecu if ts >= t0]
+            assert max(b - a for a, b in zip(arrivals, arrivals[1:], strict=False)) < 0.25
+        finally:
+            for session in sessions:
+                with contextlib.suppress(Exception):
+                    session.close()
 
 
 # --------------------------------------------------------------------------------- kill -9, floods
@@ -566,24 +520,16 @@ def test_kill_9_and_restart_compensates_again(tmp_path: Path, servers, notify) -
     starts, and compensated commands reach the ECU again."""
     planner, vehicle = servers
     port = free_port()
-    config, proc = start(tmp_path, planner, vehicle, notify, telemetry_port=port)
-    car = Car(planner, vehicle)
-    second = None
-    try:
+    with start(tmp_path, planner, vehicle, notify, telemetry_port=port) as (config, proc, car):
         car.wait_compensated()
         proc.send_signal(signal.SIGKILL)
         proc.wait(5)
         t_dead = time.monotonic()
         time.sleep(0.3)
         assert not car.commands_since(t_dead + 0.1)       # no gateway, no commands: the ECU times out
-        second = start_gateway(config, tmp_path / "gw2.log", _env(notify))
-        car.wait_compensated(timeout=30.0, since=time.monotonic())
-        assert query_status(port)["frames_out"] > 0
-    finally:
-        car.close()
-        stop_process(proc)
-        if second is not None:
-            stop_process(second)
+        with run_daemon(config, tmp_path / "gw2.log", notify=notify, watchdog_usec=WATCHDOG_USEC):
+            car.wait_compensated(timeout=30.0, since=time.monotonic())
+            assert query_status(port)["frames_out"] > 0
 
 
 def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Path, servers, notify) -> None:
@@ -591,8 +537,6 @@ def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Pa
     reports, command lookalikes): the daemon stays up, the watchdog fed, the commands compensated,
     and nothing late reaches the ECU."""
     planner, vehicle = servers
-    _, proc = start(tmp_path, planner, vehicle, notify)
-    car = Car(planner, vehicle)
     stop = threading.Event()
 
     def flood(server: RemoteCanServer, frames: list[can.Message]) -> None:
@@ -612,28 +556,27 @@ def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Pa
             can.Message(arbitration_id=0x064, is_extended_id=False, is_remote_frame=True)]  # RTR command ID
     floods = [threading.Thread(target=flood, args=(planner, junk), daemon=True),
               threading.Thread(target=flood, args=(vehicle, junk[:2]), daemon=True)]
-    try:
-        car.wait_compensated()
-        t0 = time.monotonic()
-        for t in floods:
-            t.start()
-        time.sleep(3.0)
-        stop.set()
-        t1 = time.monotonic()
-        for t in floods:
-            t.join(5)
-        assert proc.poll() is None
-        assert max_gap(watchdog_times(notify), t0, t1) < 1.0     # systemd would kill after WatchdogSec (1 s here) without a ping
-        commands = car.commands_since(t0)
-        # steering goes on (some commands may be refused as stale on a loaded machine: counted)
-        assert len(commands) >= 20 and all(d["SCMD"] in (100, 120) for d in commands)
-        # None was older than the staleness limit when the gateway sent it (its checker refuses that);
-        # the hop to the ECU runs through the vehicle bus's python-can-remote server, one Python
-        # process that carries the flood too and queues up to ~0.1 s here: 0.25 s is allowed for it.
-        # (Without the limits, commands arrived seconds late: issue 14.)
-        assert car.late(t0, STALENESS_S + 0.25) == []
-        assert not [m for m in car.other_at_ecu if m.arbitration_id == 0x064]    # no lookalike forwarded
-    finally:
-        stop.set()
-        car.close()
-        stop_process(proc)
+    with start(tmp_path, planner, vehicle, notify) as (_, proc, car):
+        try:
+            car.wait_compensated()
+            t0 = time.monotonic()
+            for t in floods:
+                t.start()
+            time.sleep(3.0)
+            stop.set()
+            t1 = time.monotonic()
+            for t in floods:
+                t.join(5)
+            assert proc.poll() is None
+            assert max_gap(watchdog_times(notify), t0, t1) < 1.0     # systemd would kill after WatchdogSec (1 s here) without a ping
+            commands = car.commands_since(t0)
+            # steering goes on (some commands may be refused as stale on a loaded machine: counted)
+            assert len(commands) >= 20 and all(d["SCMD"] in (100, 120) for d in commands)
+            # None was older than the staleness limit when the gateway sent it (its checker refuses that);
+            # the hop to the ECU runs through the vehicle bus's python-can-remote server, one Python
+            # process that carries the flood too and queues up to ~0.1 s here: 0.25 s is allowed for it.
+            # (Without the limits, commands arrived seconds late: issue 14.)
+            assert car.late(t0, STALENESS_S + 0.25) == []
+            assert not [m for m in car.other_at_ecu if m.arbitration_id == 0x064]    # no lookalike forwarded
+        finally:
+            stop.set()

@@ -7,37 +7,13 @@ import json
 import signal
 import subprocess
 import sys
+from contextlib import ExitStack, closing
 from pathlib import Path
 
 import pytest
 
-from tests.support_daemon import (
-    Drive,
-    NotifyListener,
-    RemoteCanServer,
-    gateway_config,
-    start_gateway,
-    wait_until,
-)
+from tests.support_daemon import Drive, NotifyListener, gateway_config, run_daemon, wait_until
 from tests.telemetry_support import REPO, free_port
-
-
-def run_daemon(config: Path, log: Path) -> tuple[subprocess.Popen, NotifyListener]:
-    notify = NotifyListener()
-    proc = start_gateway(config, log, {"NOTIFY_SOCKET": notify.address})
-    wait_until(lambda: notify.count("READY", "1"), 30.0, "READY=1")
-    return proc, notify
-
-
-def stop_daemon(proc: subprocess.Popen, notify: NotifyListener) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    notify.close()
 
 
 def jsonl(path: Path) -> list[dict]:
@@ -47,44 +23,44 @@ def jsonl(path: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_status_and_record_against_the_daemon_survive_its_restart(tmp_path: Path) -> None:
-    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
+def test_status_and_record_against_the_daemon_survive_its_restart(tmp_path: Path, servers) -> None:
+    planner, vehicle = servers
     config = gateway_config(tmp_path, planner, vehicle, telemetry_port=free_port())
     out = tmp_path / "run.jsonl"
-    daemon, notify = run_daemon(config, tmp_path / "gw1.log")
-    drive = recorder = None
-    try:
-        drive = Drive(planner, vehicle)
-        drive.wait_for_scmd(12.0)
+    recorder = None
+    # the daemon runs twice, each with its own listener as systemd; the drive goes on across the restart
+    with ExitStack() as stack:
+        notify = stack.enter_context(closing(NotifyListener()))
+        daemon = stack.enter_context(run_daemon(config, tmp_path / "gw1.log", notify=notify))
+        drive = stack.enter_context(closing(Drive(planner, vehicle)))
+        try:
+            drive.wait_for_scmd(12.0)
 
-        status = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.status", "--config", str(config), "--json"],
-                                cwd=REPO, capture_output=True, text=True, timeout=30)
-        assert status.returncode == 0, status.stderr
-        answer = json.loads(status.stdout)
-        assert answer["frames_out"] > 0 and answer["model_id"].startswith("tdnn-")
-        assert answer["config"]["gateway"]["path"] == str(config)
+            status = subprocess.run([sys.executable, "-m", "dbw_gateway.tools.status", "--config", str(config),
+                                     "--json"], cwd=REPO, capture_output=True, text=True, timeout=30)
+            assert status.returncode == 0, status.stderr
+            answer = json.loads(status.stdout)
+            assert answer["frames_out"] > 0 and answer["model_id"].startswith("tdnn-")
+            assert answer["config"]["gateway"]["path"] == str(config)
 
-        recorder = subprocess.Popen([sys.executable, "-m", "dbw_gateway.tools.record", "-o", str(out), "--key", "cycle",
-                                     "--config", str(config)], cwd=REPO, text=True,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        wait_until(lambda: len(jsonl(out)) >= 20, 20.0, "20 records from the first daemon")
-        first_session = jsonl(out)[0]["session"]
+            recorder = subprocess.Popen([sys.executable, "-m", "dbw_gateway.tools.record", "-o", str(out),
+                                         "--key", "cycle", "--config", str(config)], cwd=REPO, text=True,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            wait_until(lambda: len(jsonl(out)) >= 20, 20.0, "20 records from the first daemon")
+            first_session = jsonl(out)[0]["session"]
 
-        stop_daemon(daemon, notify)                    # SIGTERM: a clean stop, then a fresh daemon
-        daemon, notify = run_daemon(config, tmp_path / "gw2.log")
-        wait_until(lambda: sum(r["session"] != first_session for r in jsonl(out)) >= 20, 20.0,
-                   "20 records from the restarted daemon")
-        recorder.send_signal(signal.SIGINT)
-        _, stderr = recorder.communicate(timeout=10)
-    finally:
-        if recorder is not None and recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-        if drive:
-            drive.close()
-        stop_daemon(daemon, notify)
-        planner.stop()
-        vehicle.stop()
+            daemon.stop()                           # SIGTERM: a clean stop, then a fresh daemon
+            notify.close()
+            notify = stack.enter_context(closing(NotifyListener()))
+            daemon = stack.enter_context(run_daemon(config, tmp_path / "gw2.log", notify=notify))
+            wait_until(lambda: sum(r["session"] != first_session for r in jsonl(out)) >= 20, 20.0,
+                       "20 records from the restarted daemon")
+            recorder.send_signal(signal.SIGINT)
+            _, stderr = recorder.communicate(timeout=10)
+        finally:
+            if recorder is not None and recorder.poll() is None:
+                recorder.kill()
+                recorder.communicate()
     assert recorder.returncode == 0, stderr
     rows = jsonl(out)
     sessions = list(dict.fromkeys(r["session"] for r in rows))
