@@ -21,6 +21,23 @@ pytestmark = pytest.mark.vcan
 
 PROBLEM = vcan0_problem()
 
+# What the ECU reports (angle 5 deg at 36 km/h) and the planner commands (10 deg) every cycle:
+# with kp 0.4 the loop sends 10 + 0.4·(10 − 5) = 12 deg.
+REPORT_VALUES = {"ANGLE": 5.0, "CMD": 0.0, "TMODE": 0, "SPEED": 36.0, "TORQUE": 0.0, "ENABLED": 1, "OVERRIDE": 0,
+                 "FLTPWR": 0, "FLTWDC": 0, "FLTBUS1": 0, "FLTBUS2": 0, "FLTCAL": 0, "TMOUT": 0}
+COMMAND_VALUES = {"SCMD": 10.0, "EN": 1, "CLEAR": 0, "IGNORE": 0, "QUIET": 0, "CMD_TYPE": 0, "SVEL": 0}
+
+
+def send_cycle(ecu, planner, report, command, count: int) -> None:
+    """One cycle's inputs, report first: the ECU's SteeringReport on `ecu`, then the planner's
+    `command` message (SteeringCmdPlanner on the shared bus, SteeringCmd on a split one) with COUNT
+    `count` on `planner` (the same bus object when shared)."""
+    import can
+
+    ecu.send(can.Message(arbitration_id=report.frame_id, is_extended_id=False, data=report.encode(REPORT_VALUES)))
+    planner.send(can.Message(arbitration_id=command.frame_id, is_extended_id=False,
+                             data=command.encode({**COMMAND_VALUES, "COUNT": count})))
+
 
 @pytest.mark.skipif(PROBLEM is not None, reason=f"vcan test skipped: {PROBLEM}")
 def test_loop_on_vcan0_compensates_and_keeps_the_count(tmp_path: Path) -> None:
@@ -42,12 +59,7 @@ def test_loop_on_vcan0_compensates_and_keeps_the_count(tmp_path: Path) -> None:
         outs = []
         for k in range(10):
             now[0] += 0.05
-            peer.send(can.Message(arbitration_id=0x065, is_extended_id=False, data=report.encode({
-                "ANGLE": 5.0, "CMD": 0.0, "TMODE": 0, "SPEED": 36.0, "TORQUE": 0.0, "ENABLED": 1, "OVERRIDE": 0,
-                "FLTPWR": 0, "FLTWDC": 0, "FLTBUS1": 0, "FLTBUS2": 0, "FLTCAL": 0, "TMOUT": 0})))
-            peer.send(can.Message(arbitration_id=0x164, is_extended_id=False, data=cmd_in.encode({
-                "SCMD": 10.0, "EN": 1, "CLEAR": 0, "IGNORE": 0, "QUIET": 0, "CMD_TYPE": 0, "SVEL": 0,
-                "COUNT": k})))
+            send_cycle(peer, peer, report, cmd_in, k)      # cmd_in: SteeringCmdPlanner, 0x164
             while loop.poll(timeout=0.05) == 0:
                 pass
             while (msg := peer.recv(0.1)) is not None:
@@ -84,12 +96,7 @@ def test_loop_between_vcan1_and_vcan0_bridges_and_compensates(tmp_path: Path) ->
         outs, reports_at_planner = [], 0
         for k in range(10):
             now[0] += 0.05
-            ecu.send(can.Message(arbitration_id=0x065, is_extended_id=False, data=report.encode({
-                "ANGLE": 5.0, "CMD": 0.0, "TMODE": 0, "SPEED": 36.0, "TORQUE": 0.0, "ENABLED": 1, "OVERRIDE": 0,
-                "FLTPWR": 0, "FLTWDC": 0, "FLTBUS1": 0, "FLTBUS2": 0, "FLTCAL": 0, "TMOUT": 0})))
-            planner.send(can.Message(arbitration_id=0x064, is_extended_id=False, data=cmd.encode({
-                "SCMD": 10.0, "EN": 1, "CLEAR": 0, "IGNORE": 0, "QUIET": 0, "CMD_TYPE": 0, "SVEL": 0,
-                "COUNT": k})))
+            send_cycle(ecu, planner, report, cmd, k)       # cmd: SteeringCmd, 0x064 on vcan1
             deadline = time.monotonic() + 1.0
             while not outs or outs[-1]["COUNT"] != k:
                 assert time.monotonic() < deadline, "no compensated command on vcan0"
