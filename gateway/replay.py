@@ -391,16 +391,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_realtime(inputs: ReplayInputs, config) -> ReplayResult:
-    import signal
+    from .wiring import buses_until_sigterm
 
-    from .wiring import open_buses
-
-    planner_bus, vehicle_bus = open_buses(config)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
+    with buses_until_sigterm(config) as (planner_bus, vehicle_bus, stop):
         return replay_realtime(inputs, config, planner_bus, vehicle_bus, stop=stop)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        for bus in {id(b): b for b in (planner_bus, vehicle_bus)}.values():
-            bus.shutdown()

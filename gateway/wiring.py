@@ -7,6 +7,10 @@ buses are opened (daemon, simulator CLI, recorder).
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import can
@@ -88,6 +92,25 @@ def open_buses(config: GatewayConfig) -> tuple[can.BusABC, can.BusABC]:
         planner.shutdown()
         raise
     return planner, vehicle
+
+
+@contextlib.contextmanager
+def buses_until_sigterm(config: GatewayConfig) -> Iterator[tuple[can.BusABC, can.BusABC, threading.Event]]:
+    """(planner_bus, vehicle_bus, stop) for a real-time run on the config's buses (sim and replay
+    --realtime): SIGTERM sets `stop`, so `kill` ends the run the way its own end does and its outputs
+    are still written. On leaving, `stop` is set (a Ctrl-C or an error ends the run too), the previous
+    SIGTERM handler is back and each bus is shut down once (a shared bus is one object). Main thread
+    only, as signal.signal is."""
+    planner_bus, vehicle_bus = open_buses(config)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        yield planner_bus, vehicle_bus, stop
+    finally:
+        stop.set()
+        signal.signal(signal.SIGTERM, previous)
+        for bus in {id(b): b for b in (planner_bus, vehicle_bus)}.values():
+            bus.shutdown()
 
 
 def _open(bus_config: BusConfig, key: str, config: GatewayConfig) -> can.BusABC:

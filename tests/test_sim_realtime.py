@@ -4,6 +4,8 @@ real `dbw-gateway run` daemon over python-can-remote (hardware-in-the-loop emula
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 
@@ -20,7 +22,7 @@ from dbw_gateway.sim.realtime import run_realtime
 from dbw_gateway.sim.scenarios import get_scenario
 from tests.conftest import vcan0_problem
 from tests.support_config import REPO, config_data, write_config
-from tests.support_daemon import NotifyListener, RemoteCanServer, start_gateway, stop_process, wait_until
+from tests.support_daemon import run_daemon
 
 from .conftest import DEFAULT_CONFIG
 
@@ -54,17 +56,13 @@ def test_realtime_run_against_the_gateway_threads_on_virtual_buses(tmp_path):
 
 
 @pytest.mark.slow
-def test_sim_process_drives_the_daemon_over_python_can_remote(tmp_path):
-    planner, vehicle = RemoteCanServer(tmp_path), RemoteCanServer(tmp_path)
-    notify = NotifyListener()
-    daemon = None
-    try:
-        data = config_data(None)
-        data["buses"] = {"planner": {"interface": "remote", "channel": planner.url},
-                         "vehicle": {"interface": "remote", "channel": vehicle.url}}
-        config = write_config(tmp_path / "gateway.yaml", data)
-        daemon = start_gateway(config, tmp_path / "daemon.log", env={"NOTIFY_SOCKET": notify.address})
-        wait_until(lambda: notify.count("READY", "1"), 30.0, "the daemon's READY=1")
+def test_sim_process_drives_the_daemon_over_python_can_remote(tmp_path, servers, notify):
+    planner, vehicle = servers
+    data = config_data(None)
+    data["buses"] = {"planner": {"interface": "remote", "channel": planner.url},
+                     "vehicle": {"interface": "remote", "channel": vehicle.url}}
+    config = write_config(tmp_path / "gateway.yaml", data)
+    with run_daemon(config, tmp_path / "daemon.log", notify=notify) as daemon:
         sim = subprocess.run(
             [sys.executable, "-m", "dbw_gateway.cli", "sim", "--config", str(config), "--scenario", "dlc",
              "--realtime", "--duration", "3", "--log", str(tmp_path / "hil.log")],
@@ -79,12 +77,27 @@ def test_sim_process_drives_the_daemon_over_python_can_remote(tmp_path):
         assert summary["ecu_engaged_share"] > 0.9
         assert summary["frames"]["planner_received"] > 0  # reports forwarded back by the daemon
         assert daemon.poll() is None
-    finally:
-        if daemon is not None:
-            stop_process(daemon)
-        notify.close()
-        planner.stop()
-        vehicle.stop()
+
+
+def test_realtime_buses_end_on_sigterm_and_are_given_back(tmp_path):
+    """sim and replay --realtime open their buses with buses_until_sigterm: SIGTERM sets `stop` (the run
+    ends as at its own end, outputs written); on leaving, the previous handler is back and both buses
+    are shut down."""
+    from dbw_gateway.wiring import buses_until_sigterm
+
+    tag = os.urandom(4).hex()
+    data = config_data(None, planner_channel=f"p-{tag}", vehicle_channel=f"v-{tag}")
+    config = load_config(write_config(tmp_path / "gw.yaml", data), validate_model=False)
+    previous = signal.getsignal(signal.SIGTERM)
+    with buses_until_sigterm(config) as (planner_bus, vehicle_bus, stop):
+        assert planner_bus is not vehicle_bus and not stop.is_set()
+        assert signal.getsignal(signal.SIGTERM) is not previous
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(5.0)
+    assert signal.getsignal(signal.SIGTERM) is previous
+    for bus in (planner_bus, vehicle_bus):
+        with pytest.raises(can.CanOperationError):
+            bus.send(can.Message(arbitration_id=0x123, data=b""))
 
 
 @pytest.mark.vcan

@@ -229,28 +229,14 @@ def check_outputs(args: argparse.Namespace) -> None:
 
 
 def _run_realtime(config_path: Path, scenario, settings, args, log_start_s: float):
-    import signal
-    import threading
-
     from ..config import load_config
-    from ..wiring import open_buses
+    from ..wiring import buses_until_sigterm
     from .realtime import run_realtime
 
     config = load_config(config_path, validate_model=False)
-    planner_bus, vehicle_bus = open_buses(config)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
+    with buses_until_sigterm(config) as (planner_bus, vehicle_bus, stop):
         return run_realtime(scenario, settings, planner_bus, vehicle_bus, log_path=args.log,
                             trajectory_path=args.trajectory, stop=stop, log_start_s=log_start_s)
-    except KeyboardInterrupt:
-        stop.set()
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        planner_bus.shutdown()
-        if vehicle_bus is not planner_bus:
-            vehicle_bus.shutdown()
 
 
 def _summary(result) -> dict:
