@@ -2,10 +2,10 @@
 
 The plant: the simulator's MKZ with a steering ECU of 0.30 s transport delay and a 0.05 s lag (the
 shipped model was trained on 0.20 s and 0.01 s). Short rich-excitation drives through the real
-gateway loop in pass-through, logged to .blf, are calibrated with two starts; the calibrated model
-must beat the shipped one on this car's held-out windows, its config must pass `dbw-gateway check`,
+gateway loop in pass-through, logged to .blf, are calibrated with two starts; the best calibrated
+candidate must beat the shipped model on this car's held-out windows, its config must pass `dbw-gateway check`,
 the fitted actuator must be near the plant's, and the closed-loop estimate must have driven every
-gateway (its numbers are reported, see the test's note).
+gateway on tuning seeds, and what is shipped must be the candidate that estimate drove best.
 """
 
 from __future__ import annotations
@@ -18,7 +18,15 @@ from pathlib import Path
 import pytest
 
 from dbw_gateway.errors import UserError
-from dbw_gateway.learn.calibrate import calibrate
+from dbw_gateway.learn.actuator_fit import ActuatorFit
+from dbw_gateway.learn.calibrate import (
+    CRITERION_CE,
+    CRITERION_CLOSED_LOOP,
+    calibrate,
+    candidate_name,
+    choose_candidate,
+)
+from dbw_gateway.learn.simcheck import closed_loop_estimate, score_variants
 from dbw_gateway.sim.params import EcuParams, SimParams
 from dbw_gateway.sim.runner import run_lockstep, settings_from_config
 from dbw_gateway.sim.scenarios import get_scenario
@@ -48,10 +56,10 @@ def logs(tmp_path_factory) -> list[Path]:
 @pytest.fixture(scope="module")
 def calibrated(logs, tmp_path_factory):
     out = tmp_path_factory.mktemp("calibrated")
-    return calibrate(logs, CONFIG, out, starts=2, progress=False, sim_check=True, sim_seeds=(1,)), out
+    return calibrate(logs, CONFIG, out, starts=2, progress=False, sim_check=True, sim_seeds=(101,)), out
 
 
-def test_calibrated_model_beats_the_shipped_one_on_this_car(calibrated):
+def test_calibrated_candidates_predict_this_car_better_than_the_shipped_model(calibrated):
     result, out = calibrated
     assert result.model_path == out / "model.onnx" and result.model_path.is_file()
     # Fig. 7's τ includes the lag (and the ECU's one-step line): between the delay and delay + lag + T
@@ -60,9 +68,10 @@ def test_calibrated_model_beats_the_shipped_one_on_this_car(calibrated):
     chosen = next(row for row in result.table if row.get("chosen"))
     assert chosen["predictor"] == result.chosen
     shipped = next(row for name, row in rows.items() if name.startswith("input config's model"))
-    assert chosen["ce"] > shipped["ce"] + 0.05
+    best_ce = max(row["ce"] for row in result.table if row["candidate"])
+    assert best_ce > shipped["ce"] + 0.05
     trivial = [rows[name]["ce"] for name in ("current_error", "command_change") if name in rows]
-    assert "current_error" in rows and chosen["ce"] >= max(trivial)   # u2(t) − u2(t − τ) needs taps > τ/T
+    assert "current_error" in rows and best_ce >= max(trivial)   # u2(t) − u2(t − τ) needs taps > τ/T
 
 
 def test_written_config_passes_check_and_pins_the_model(calibrated):
@@ -92,18 +101,66 @@ def test_report_has_the_figures_tables_and_closed_loop(calibrated):
 
 
 def test_closed_loop_estimate_drives_every_gateway_on_the_fitted_plant(calibrated):
-    """The estimate is reported, not asserted to favour the calibrated model: with the input config's
-    gains, the calibrated models (τ 0.30 s) did worse here than the shipped one (τ 0.20 s) although
-    they predict better (docs/learning.md, "calibrate")."""
+    """The estimate drives pass-through, the input model and every candidate on tuning seeds only."""
     result, out = calibrated
     rows = result.report["closed_loop"]
     variants = {r["variant"] for r in rows}
-    assert {"original", "input model", f"calibrated ({result.chosen}, chosen)"} <= variants
-    assert len(variants) == 4                                   # the other kind's best candidate too
-    assert all(r["completed"] and r["max_abs_lateral_error_m"] > 0 for r in rows)
+    candidates = [r for r in result.table if r["candidate"]]
+    assert {"original", "input model"} | {candidate_name(r) for r in candidates} == variants
+    assert {r["seed"] for r in rows} == {101}
+    assert all(r["max_abs_lateral_error_m"] > 0 for r in rows)
     original = next(r for r in rows if r["variant"] == "original")
     assert original["max_abs_lateral_error_m"] > 1.0            # this plant is hard for the planner alone
-    assert (out / "candidates").is_dir()
+    assert all((out / r["exported"]).is_file() for r in candidates)
+
+
+def test_the_closed_loop_estimate_chooses_when_it_runs(calibrated):
+    """What is shipped is the eligible candidate with the smallest closed-loop max |e|, whatever CE says;
+    the report names the criterion and shows both the open-loop and the closed-loop columns."""
+    result, out = calibrated
+    scores = result.report["closed_loop_scores"]
+    candidates = [r for r in result.table if r["candidate"]]
+    eligible = [r for r in candidates if scores[candidate_name(r)]["eligible"]]
+    chosen = next(r for r in result.table if r.get("chosen"))
+    if eligible:
+        best = min(eligible, key=lambda r: scores[candidate_name(r)]["mean_max_abs_lateral_error_m"])
+        assert chosen is best and result.criterion == CRITERION_CLOSED_LOOP
+    else:
+        assert result.criterion.startswith(CRITERION_CE) and chosen["ce"] == max(r["ce"] for r in candidates)
+    assert result.model_path.read_bytes() == (out / chosen["exported"]).read_bytes()
+    text = result.report_path.read_text()
+    assert "by the **closed-loop estimate**" in text or "by **held-out CE**" in text
+    assert "closed loop: mean max" in text and "| CE |" in text
+
+
+def test_choice_follows_the_closed_loop_estimate_and_ce_without_it():
+    """The rule on hand-made rows: CE prefers the linear model, the closed loop the TDNN."""
+    rows = [{"predictor": "tdnn", "feature_set": "default", "ce": 0.88, "candidate": True},
+            {"predictor": "linear", "feature_set": "default", "ce": 0.95, "candidate": True},
+            {"predictor": "current_error", "feature_set": "default", "ce": 0.99, "candidate": False}]
+
+    def run(variant, max_e, rate, completed=True):
+        return {"variant": variant, "seed": 101, "max_abs_lateral_error_m": max_e, "rms_lateral_error_m": 0.0,
+                "rms_sw_rate_rad_s": rate, "completed": completed}
+
+    closed = [run("original", 0.30, 1.0), run(candidate_name(rows[0]), 0.11, 0.7),
+              run(candidate_name(rows[1]), 0.17, 0.7)]
+    assert choose_candidate(rows, {}) == (rows[1], CRITERION_CE)
+    assert choose_candidate(rows, score_variants(closed)) == (rows[0], CRITERION_CLOSED_LOOP)
+    # both figures count: a smaller max |e| bought with much more steering activity loses
+    costly = [closed[0], run(candidate_name(rows[0]), 0.11, 0.95), run(candidate_name(rows[1]), 0.13, 0.6)]
+    assert choose_candidate(rows, score_variants(costly)) == (rows[1], CRITERION_CLOSED_LOOP)
+    # a candidate that steers more than 10 % harder than pass-through, or fails a seed, is not eligible
+    closed[1] = run(candidate_name(rows[0]), 0.11, 1.2)
+    assert choose_candidate(rows, score_variants(closed)) == (rows[1], CRITERION_CLOSED_LOOP)
+    closed[2] = run(candidate_name(rows[1]), 0.17, 0.7, completed=False)
+    best, criterion = choose_candidate(rows, score_variants(closed))
+    assert best is rows[1] and criterion.startswith(CRITERION_CE) and criterion != CRITERION_CE
+
+
+def test_the_closed_loop_estimate_refuses_evaluation_seeds(logs, tmp_path):
+    with pytest.raises(UserError, match=r"seeds \[1\] are not tuning seeds"):
+        closed_loop_estimate(CONFIG, {"original": None}, ActuatorFit(0.2, 0.01, 0.21, 0.01, 0.0, 0.0, 1), (1,))
 
 
 def test_short_log_is_refused_with_how_much_more(logs, tmp_path):

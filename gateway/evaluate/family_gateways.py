@@ -5,8 +5,10 @@ Each car gets its own gateway config (the shipped config with that car's wheelba
 without and once with the optional `planner_lateral_error` role (the planner's PlannerStatus
 frame, contract B). The calibrated gateway (contract E, issue 11 item 7) is fitted per plant = car ×
 actuator × delay: shadow-mode drives on roads that no evaluation scenario uses are recorded through
-the real gateway, `dbw_gateway.learn.calibrate.calibrate` fits a model to them, and the result is
-cached in the work folder (a later run with the same inputs reuses it).
+the real gateway, `dbw_gateway.learn.calibrate.calibrate` fits a model to them and chooses it by its
+closed-loop estimate on the simulator with the actuator fitted to those logs (tuning seeds, as on a
+car: the family's plant itself is not consulted), and the result is cached in the work folder (a later
+run with the same inputs reuses it).
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ CALIBRATION_ROAD_DURATION_S = 80.0
 CALIBRATION_SEED = 901
 # Fewer random starts than the command's default 10: 36 plants are fitted in one campaign.
 CALIBRATION_STARTS = 3
+# `calibrate` chooses its model by the closed-loop estimate (what a team would run on its car); with it
+# off, held-out CE chose the linear model, which drives the paper's case worse than the TDNN.
+CALIBRATION_SIM_CHECK = True
 
 
 def _abs(base: Path, value: str) -> str:
@@ -110,8 +115,7 @@ class CalibrationTask:
 
 def calibrate_plant(task: CalibrationTask) -> Calibration:
     """Record shadow-mode drives on the plant and calibrate (cached: an existing result is reused)."""
-    from ..sim.runner import run_lockstep
-    from .runner import config_for, sim_inputs
+    from .runner import config_for
 
     folder = calibration_dir(Path(task.work), task.key)
     done = folder / "calibration.json"
@@ -128,11 +132,34 @@ def calibrate_plant(task: CalibrationTask) -> Calibration:
     except ImportError:
         raise UserError("evaluate family: the calibrated gateway needs gateway/learn/calibrate.py "
                         "(`--gateways shipped` runs without it)") from None
-    vehicle, actuator, delay = task.key
     config_path = Path(task.source_config)
     config = config_for(shadow_variant(config_path, Path(task.shipped_model)), config_path, None)
-    logs = []
     folder.mkdir(parents=True, exist_ok=True)
+    logs = _record(task, folder, config, config_path)
+    try:
+        result = calibrate(logs, config_path, folder / "out", starts=CALIBRATION_STARTS, progress=False,
+                           sim_check=CALIBRATION_SIM_CHECK)
+    except UserError as exc:   # the logs do not allow a calibration: the plant has no calibrated gateway
+        cal = Calibration(key=task.key, model_path="", config_path="", report_path="", tau_s=math.nan, chosen="",
+                          failed=str(exc))
+        done.write_text(json.dumps({"inputs": _inputs(task), "result": cal.__dict__}, indent=2))
+        return cal
+    cal = Calibration(key=task.key, model_path=str(result.model_path), config_path=str(result.config_path),
+                      report_path=str(result.report_path), tau_s=float(result.tau_s), chosen=str(result.chosen))
+    done.write_text(json.dumps({"inputs": _inputs(task), "result": cal.__dict__}, indent=2))
+    return cal
+
+
+def _record(task: CalibrationTask, folder: Path, config, config_path: Path) -> list[Path]:
+    """The plant's shadow-mode drives (kept: a calibration with other settings reuses the same drives)."""
+    from ..sim.runner import run_lockstep
+    from .runner import sim_inputs
+
+    vehicle, actuator, delay = task.key
+    logs = [folder / f"shadow-road{road}.blf" for road in CALIBRATION_ROAD_SEEDS]
+    done = folder / "recording.json"
+    if done.is_file() and all(log.is_file() for log in logs) and json.loads(done.read_text()) == _recording_inputs(task):
+        return logs
     for road in CALIBRATION_ROAD_SEEDS:
         case = Case(scenario="rich", road_seed=road, duration_s=CALIBRATION_ROAD_DURATION_S, vehicle=vehicle,
                     actuator=actuator, delay_s=delay, seed=CALIBRATION_SEED + road, planner="pure_pursuit",
@@ -146,25 +173,20 @@ def calibrate_plant(task: CalibrationTask) -> Calibration:
             return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
 
         run_lockstep(scenario, settings, gateway_factory=factory, log_path=log)
-        logs.append(log)
-    try:
-        result = calibrate(logs, config_path, folder / "out", starts=CALIBRATION_STARTS, progress=False,
-                           sim_check=False)
-    except UserError as exc:   # the logs do not allow a calibration: the plant has no calibrated gateway
-        cal = Calibration(key=task.key, model_path="", config_path="", report_path="", tau_s=math.nan, chosen="",
-                          failed=str(exc))
-        done.write_text(json.dumps({"inputs": _inputs(task), "result": cal.__dict__}, indent=2))
-        return cal
-    cal = Calibration(key=task.key, model_path=str(result.model_path), config_path=str(result.config_path),
-                      report_path=str(result.report_path), tau_s=float(result.tau_s), chosen=str(result.chosen))
-    done.write_text(json.dumps({"inputs": _inputs(task), "result": cal.__dict__}, indent=2))
-    return cal
+    done.write_text(json.dumps(_recording_inputs(task), indent=2))
+    return logs
+
+
+def _recording_inputs(task: CalibrationTask) -> dict:
+    """What the shadow-mode drives depend on (not the calibration's own settings)."""
+    return {"key": list(task.key), "roads": list(CALIBRATION_ROAD_SEEDS), "duration_s": CALIBRATION_ROAD_DURATION_S,
+            "seed": CALIBRATION_SEED, "shipped_model": task.shipped_model,
+            "source_config": Path(task.source_config).read_text()}
 
 
 def _inputs(task: CalibrationTask) -> dict:
-    return {"key": list(task.key), "roads": list(CALIBRATION_ROAD_SEEDS), "duration_s": CALIBRATION_ROAD_DURATION_S,
-            "seed": CALIBRATION_SEED, "starts": CALIBRATION_STARTS,
-            "source_config": Path(task.source_config).read_text()}
+    """What the calibration depends on: the drives and its own settings."""
+    return {**_recording_inputs(task), "starts": CALIBRATION_STARTS, "sim_check": CALIBRATION_SIM_CHECK}
 
 
 def shadow_variant(config_path: Path, model_path: Path) -> Variant:

@@ -7,22 +7,28 @@ included) this runs the paper's offline method end to end and writes what the ca
    refuse, in one line, logs that are too short, steer too little, or lack a signal;
 2. identify τ (Fig. 7's RMSE minimum, rounded to whole T) and check it against the cross-correlation;
 3. Table I (PCA): its selection gives a second feature set beside the gateway's default one;
-4. train the TDNN ensemble and the linear least-squares model on each feature set; choose by CE on the
-   held-out windows; Table II for this car (with the trivial predictors);
-5. export the choice (fused ONNX, full metadata) to DIR/model.onnx and write DIR/gateway.yaml (the input
-   config with that model pinned by sha256, the compensator in shadow) and DIR/report.md;
-6. fit the simulator's `delay` actuator (delay, lag) to the logs and estimate the closed loop there:
-   pass-through, the input config's model, the calibrated one.
+4. train the TDNN ensemble and the linear least-squares model on each feature set; score them on the
+   held-out windows; Table II for this car (with the trivial predictors); export every candidate;
+5. fit the simulator's `delay` actuator (delay, lag) to the logs and estimate the closed loop there
+   (DLC at the tuning rule's look-ahead, tuning seeds): pass-through, the input config's model, every
+   candidate;
+6. choose: the candidate that drove the fitted plant best (simcheck.closed_loop_choice); with the
+   estimate off (`--no-sim-check`), or no candidate eligible there, the best held-out CE. Why not CE
+   alone: on the family's delay plants the linear model wins CE (0.953 against the TDNN's 0.88-0.90)
+   and loses the closed loop; open-loop CE on pass-through logs does not rank closed-loop behaviour;
+7. copy the choice (fused ONNX, full metadata) to DIR/model.onnx and write DIR/gateway.yaml (the input
+   config with that model pinned by sha256, the compensator in shadow) and DIR/report.md.
 
-The held-out windows choose the predictor and also score it, so the chosen row's CE is optimistic by
-the choice among a few candidates; the closed-loop estimate and `dbw-gateway evaluate` are the
-independent evidence, and the gateway starts in shadow until someone has read the report.
+The closed-loop estimate chooses on tuning seeds and is then no longer independent evidence for the
+choice; `dbw-gateway evaluate` (evaluation seeds) is, and the gateway starts in shadow until someone
+has read the report.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +66,7 @@ class CalibrationResult:
     report_path: Path
     tau_s: float
     chosen: str
+    criterion: str = ""
     table: list[dict] = field(default_factory=list)
     report: dict = field(default_factory=dict)
 
@@ -68,14 +75,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "calibrate", help="fit delay, features and predictor to a car's logs; write model, config, report",
         description="From logs of the target car: identify tau, select features (PCA), train the TDNN and "
-                    "linear predictors, choose by held-out CE, export ONNX, write DIR/model.onnx, "
+                    "linear predictors, choose by the closed-loop estimate on the simulator with the "
+                    "actuator fitted to the logs (tuning seeds; held-out CE with --no-sim-check), export "
+                    "ONNX, write DIR/model.onnx, "
                     "DIR/gateway.yaml (model pinned, compensator in shadow) and DIR/report.md.")
     parser.add_argument("logs", nargs="+", type=Path, help="CAN logs of the car (.blf, .asc, candump .log, ...)")
     parser.add_argument("-c", "--config", required=True, type=Path, help="the car's gateway YAML (buses, dbc, roles)")
     parser.add_argument("-o", "--output", required=True, type=Path, help="output directory")
     parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
                         help=f"TDNN trainings from random starts (default {DEFAULT_STARTS}; 3 is about 3x faster)")
-    parser.add_argument("--no-sim-check", action="store_true", help="skip the closed-loop estimate in the simulator")
+    parser.add_argument("--no-sim-check", action="store_true",
+                        help="skip the closed-loop estimate in the simulator (then held-out CE chooses)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser
@@ -85,7 +95,10 @@ def run(args: argparse.Namespace) -> int:
     result = calibrate(list(args.logs), args.config, args.output, starts=args.starts,
                        progress=not args.no_progress, sim_check=not args.no_sim_check)
     chosen = next(row for row in result.table if row.get("chosen"))
-    print(f"tau {result.tau_s:.2f} s; chosen {result.chosen} (held-out CC {chosen['cc']:.3f}, CE {chosen['ce']:.3f})")
+    closed = chosen.get("closed_loop")
+    loop = f", closed-loop mean max |e| {closed['mean_max_abs_lateral_error_m']:.3f} m" if closed else ""
+    print(f"tau {result.tau_s:.2f} s; chosen {result.chosen} on the {chosen['feature_set']} features by "
+          f"{result.criterion} (held-out CC {chosen['cc']:.3f}, CE {chosen['ce']:.3f}{loop})")
     print(f"wrote {result.model_path}, {result.config_path}, {result.report_path}")
     return 0
 
@@ -233,34 +246,28 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
             rows.append({"predictor": f"input config's model ({input_model.name}, τ "
                                       f"{shipped['tau_s']:.2f} s)", "feature_set": "—",
                          "features": shipped["features"], "cc": test["cc"], "ce": test["ce"],
-                         "rmse": test["rmse"], "candidate": False})
-    best = max((r for r in rows if r["candidate"]), key=lambda r: -math.inf if not np.isfinite(r["ce"]) else r["ce"])
-    best["chosen"] = True
-    chosen = best["predictor"]
-
+                         "rmse": test["rmse"], "candidate": False, "variant": "input model"})
     out_dir.mkdir(parents=True, exist_ok=True)
     data_sha256 = datasets_sha256([str(p) for p in logs])
     for result in runs.values():
         result.report["training_data_sha256"] = data_sha256
 
-    def export(row: dict, path: Path) -> dict:
-        run = runs[row["feature_set"]]
-        return export_network(row["predictor"], run.models[row["predictor"]], tuple(row["features"]),
-                              run.report["taps"], tau_steps, period, run.report, run.train_w, run.test_w, path)
-
-    model_path = out_dir / "model.onnx"
-    export_record = export(best, model_path)
-    # the best candidate of each other kind too, so that the closed loop can be compared across kinds
-    runners_up = {}
-    for network in CANDIDATE_NETWORKS:
-        if network == chosen:
-            continue
-        kind = [r for r in rows if r["candidate"] and r["predictor"] == network and np.isfinite(r["ce"])]
-        if kind:
-            other = max(kind, key=lambda r: r["ce"])
-            runners_up[network] = out_dir / "candidates" / f"{network}.onnx"
-            other["exported"] = str(runners_up[network].relative_to(out_dir))
-            export(other, runners_up[network])
+    # every candidate is exported, so that the closed loop can drive each of them
+    exports: dict[str, dict] = {}
+    candidate_files: dict[str, Path] = {}
+    for row in rows:
+        if row["candidate"] and np.isfinite(row["ce"]):
+            name = candidate_name(row)
+            path = out_dir / "candidates" / f"{row['predictor']}-{row['feature_set']}.onnx"
+            run = runs[row["feature_set"]]
+            exports[name] = export_network(row["predictor"], run.models[row["predictor"]], tuple(row["features"]),
+                                           run.report["taps"], tau_steps, period, run.report, run.train_w,
+                                           run.test_w, path)
+            candidate_files[name] = path
+            row["exported"] = str(path.relative_to(out_dir))
+    if not candidate_files:
+        raise UserError("no predictor could be trained on these logs (every candidate's held-out CE is "
+                        "undefined): record longer drives with more steering")
     timings["export_s"] = time.perf_counter() - begin - sum(timings.values())
 
     from .actuator_fit import fit_actuator
@@ -268,22 +275,32 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
 
     fit = fit_actuator(fine, _report_period(decoded))
     closed_loop = None
+    scores: dict[str, Any] = {}
+    seeds: tuple[int, ...] = ()
     if sim_check:
-        from .simcheck import SEEDS, closed_loop_estimate
+        from .simcheck import SEEDS, closed_loop_estimate, score_variants
 
         seeds = SEEDS if sim_seeds is None else tuple(sim_seeds)
-
         variants: dict[str, Path | None] = {"original": None}
         if input_model is not None:
             variants["input model"] = input_model
-        variants[f"calibrated ({chosen}, chosen)"] = model_path
-        for network, path in runners_up.items():
-            variants[f"calibrated ({network})"] = path
+        variants.update(candidate_files)
         bar = _progress(progress, len(variants) * len(seeds), "closed loop")
         closed_loop = [row.to_dict() for row in closed_loop_estimate(config_path, variants, fit, seeds, bar)]
         if bar is not None:
             bar.close()
+        scores = score_variants(closed_loop)
+        for row in rows:
+            score = scores.get(candidate_name(row) if row["candidate"] else row.get("variant", ""))
+            if score is not None:
+                row["closed_loop"] = score.to_dict()
         timings["sim_check_s"] = time.perf_counter() - begin - sum(timings.values())
+    best, criterion = choose_candidate(rows, scores)
+    best["chosen"] = True
+    chosen = best["predictor"]
+    model_path = out_dir / "model.onnx"
+    shutil.copyfile(candidate_files[candidate_name(best)], model_path)
+    export_record = exports[candidate_name(best)]
     written_config = write_config(config_path, out_dir / "gateway.yaml", model_path)
     timings["total_s"] = time.perf_counter() - begin
     summary = {"logs": [str(p) for p in logs], "config": str(config_path), "period_s": period,
@@ -291,12 +308,41 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
                "pca": {"unscaled": pca_unscaled.to_dict(), "standardised": pca_standardised.to_dict()},
                "feature_sets": {k: list(v) for k, v in feature_sets.items()}, "candidates": rows,
                "chosen": chosen, "chosen_features": list(feature_sets[best["feature_set"]]),
+               "chosen_feature_set": best["feature_set"], "criterion": criterion, "sim_seeds": list(seeds),
+               "closed_loop_scores": {k: v.to_dict() for k, v in scores.items()},
                "export": export_record, "train": runs["default"].report, "actuator_fit": fit.to_dict(),
                "closed_loop": closed_loop, "dropped_roles": dropped, "timings": timings,
                "shipped": shipped, "starts": starts, "valid_s": float(np.sum(table["valid"])) * period}
     report_path = write_report(out_dir, summary, pca_unscaled, pca_standardised)
     return CalibrationResult(model_path=model_path, config_path=written_config, report_path=report_path,
-                             tau_s=tau_steps * period, chosen=chosen, table=rows, report=summary)
+                             tau_s=tau_steps * period, chosen=chosen, criterion=criterion, table=rows,
+                             report=summary)
+
+
+def candidate_name(row: dict) -> str:
+    """A candidate's name in the closed-loop estimate: kind and feature set."""
+    return f"calibrated ({row['predictor']}, {row['feature_set']})"
+
+
+CRITERION_CLOSED_LOOP = "closed loop"
+CRITERION_CE = "held-out CE"
+
+
+def choose_candidate(rows: list[dict], scores: dict) -> tuple[dict, str]:
+    """The candidate row to ship and the criterion that chose it.
+
+    With a closed-loop estimate (`scores`: `simcheck.score_variants`), the candidate that drove the
+    fitted plant best (`simcheck.closed_loop_choice`); without one, or when no candidate was eligible
+    there, the best held-out CE."""
+    candidates = [r for r in rows if r["candidate"] and np.isfinite(r["ce"])]
+    if scores:
+        from .simcheck import closed_loop_choice
+
+        name = closed_loop_choice(scores, [candidate_name(r) for r in candidates])
+        if name is not None:
+            return next(r for r in candidates if candidate_name(r) == name), CRITERION_CLOSED_LOOP
+        return max(candidates, key=lambda r: r["ce"]), f"{CRITERION_CE} (no candidate eligible in closed loop)"
+    return max(candidates, key=lambda r: r["ce"]), CRITERION_CE
 
 
 def _input_model(config_path: Path) -> Path | None:

@@ -72,6 +72,19 @@ def _f(value, digits: int = 3) -> str:
     return "—" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}f}"
 
 
+def _criterion_line(summary: dict) -> str:
+    """Which criterion chose, in words."""
+    criterion = summary["criterion"]
+    what = f"**{summary['chosen']}** on the {summary.get('chosen_feature_set', '')} feature set"
+    if criterion == "closed loop":
+        return (f"Chosen: {what}, by the **closed-loop estimate** (the smallest cost on the fitted plant among "
+                f"the eligible candidates; held-out CE only reported).")
+    if summary["closed_loop"] is None:
+        return f"Chosen: {what}, by **held-out CE** (the closed-loop estimate was skipped, `--no-sim-check`)."
+    return (f"Chosen: {what}, by **held-out CE**: no candidate was eligible in the closed-loop estimate (each "
+            f"either failed a seed or steered more than 10 % harder than pass-through).")
+
+
 def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -> Path:
     """DIR/report.md with Fig. 7 (DIR/fig7_delay.png), Table I (DIR/table1_pca.png), Table II and the
     closed-loop estimate."""
@@ -102,23 +115,37 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
               markdown_table(pca_unscaled, pca_standardised).rstrip(), "",
               "Feature sets trained: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in summary["feature_sets"].items())
               + ".", "",
-              "## The choice (held-out windows of these logs)", "",
-              "| predictor | features | CC | CE | RMSE [rad] | |", "|---|---|---|---|---|---|"]
+              "## The choice", "", _criterion_line(summary), "",
+              "| predictor | features | CC | CE | RMSE [rad] | closed loop: mean max \\|e\\| [m] | "
+              "mean RMS sw-rate [rad/s] | cost | eligible | |", "|---|---|---|---|---|---|---|---|---|---|"]
     for row in summary["candidates"]:
-        lines.append(f"| {label(row['predictor']) if row['predictor'] in ('tdnn', 'linear', 'current_error', 'command_change') else row['predictor']} "
+        name = row["predictor"]
+        closed = row.get("closed_loop") or {}
+        lines.append(f"| {label(name) if name in ('tdnn', 'linear', 'current_error', 'command_change') else name} "
                      f"| {', '.join(row['features'])} | {_f(row['cc'])} | {_f(row['ce'])} | {_f(row['rmse'], 4)} | "
+                     f"{_f(closed.get('mean_max_abs_lateral_error_m'))} | {_f(closed.get('mean_rms_sw_rate_rad_s'))} | "
+                     f"{_f(closed.get('cost'))} | {('yes' if closed['eligible'] else 'no') if closed else '—'} | "
                      f"{'**chosen**' if row.get('chosen') else ''} |")
-    lines += ["", "The same held-out windows choose and score, so the chosen CE is optimistic by the choice among "
-              "the candidates; the closed-loop estimate below is the independent check. The input config's model "
-              "is scored at its own horizon τ.", "",
+    scores = summary.get("closed_loop_scores") or {}
+    if "original" in scores:
+        lines.append(f"| pass-through (closed loop only) | | | | | "
+                     f"{_f(scores['original']['mean_max_abs_lateral_error_m'])} | "
+                     f"{_f(scores['original']['mean_rms_sw_rate_rad_s'])} | 1.000 | | |")
+    lines += ["", "CC, CE and RMSE: the held-out windows of these logs (the input config's model at its own horizon "
+              "τ). Closed loop: the simulator's estimate below, means over its seeds; cost = mean over seeds of "
+              "(max \\|e\\| / pass-through's + RMS steering-wheel rate / pass-through's) / 2 (pass-through 1); "
+              "eligible = completed every seed with an RMS steering-wheel rate at most 10 % above pass-through's.", "",
               "## Table II for this car (default feature set)", "", table2_markdown(summary["train"]).rstrip(), ""]
     lines += ["## Closed-loop estimate in the simulator", ""]
     if summary["closed_loop"] is None:
         lines += ["Skipped (`--no-sim-check`).", ""]
     else:
-        lines += [f"ISO double lane change, 30 km/h, pure pursuit k = 0.3 s, the simulator's MKZ with the fitted "
-                  f"actuator (delay {fit['delay_s']:.3f} s, lag {fit['lag_s']:.3f} s), evaluation seeds; the "
-                  f"input config's gains. An estimate, not the evaluation.", "",
+        from .simcheck import LOOKAHEAD_GAIN_S
+
+        lines += [f"ISO double lane change, 30 km/h, pure pursuit k = {LOOKAHEAD_GAIN_S:g} s (the tuning rule's), "
+                  f"the simulator's MKZ with the fitted actuator (delay {fit['delay_s']:.3f} s, lag "
+                  f"{fit['lag_s']:.3f} s), tuning seeds {', '.join(map(str, summary['sim_seeds']))}; the input "
+                  f"config's gains, g = 1. An estimate, not the evaluation.", "",
                   "| gateway | seed | max \\|e\\| [m] | RMS e [m] | RMS steering-wheel rate [rad/s] | completed |",
                   "|---|---|---|---|---|---|"]
         for row in summary["closed_loop"]:

@@ -1,24 +1,36 @@
-"""`calibrate`'s closed-loop estimate: the ISO double lane change in the simulator, with the steering
-actuator fitted to the logs, driven in pass-through, with the input config's model and with the
-calibrated one (same seeds, planner and plant; the real gateway loop in lockstep).
+"""`calibrate`'s closed-loop estimate and the choice it makes: the ISO double lane change in the
+simulator, with the steering actuator fitted to the logs, driven in pass-through, with the input
+config's model and with every calibrated candidate (same seeds, planner and plant; the real gateway
+loop in lockstep).
+
+Why it chooses: held-out CE on pass-through logs does not rank predictors by what they do in closed
+loop (on the delay plants the linear model wins CE, 0.953 against the TDNN's 0.88-0.90, and loses the
+closed loop), so when this estimate runs, `calibrate` ships the candidate it drives best
+(`closed_loop_choice`). The seeds are TUNING seeds (protocol.TUNING_SEEDS): a choice made on the
+evaluation seeds would be scored on what chose it.
 
 An estimate, not the evaluation: the simulated car is the simulator's (its vehicle dynamics, the
-fitted delay and lag, the simulator's defaults for the rest of the actuator), and only a few
-evaluation seeds are driven, with the gain adaptation off (g = 1: the full correction, where the
-gateway's adaptation would start at g = 0 and raise it only as the loop shows it helps).
-`dbw-gateway evaluate` is the judge.
+fitted delay and lag, the simulator's defaults for the rest of the actuator), the planner is pure
+pursuit at the protocol's tuning-rule look-ahead, and the gain adaptation is off (g = 1: the full
+correction, where the gateway's adaptation would start at g = 0 and raise it only as the loop shows it
+helps). `dbw-gateway evaluate` is the judge.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from ..errors import UserError
+from ..evaluate.protocol import RULE_LOOKAHEAD_GAIN_S, TUNING_SEEDS
 from .actuator_fit import ActuatorFit
 
 SCENARIO = "dlc"
-LOOKAHEAD_GAIN_S = 0.30         # the rule's look-ahead at 30 km/h (dbw_gateway.evaluate.protocol)
-SEEDS = (1, 2)                  # evaluation seeds (never the tuning seeds)
+LOOKAHEAD_GAIN_S = RULE_LOOKAHEAD_GAIN_S   # the tuning rule's look-ahead, the paper-like lightly damped case
+SEEDS = TUNING_SEEDS[:2]                   # tuning seeds only: the estimate chooses the model
+RATE_WORSE_FACTOR = 1.10                   # a candidate whose mean RMS steering-wheel rate is more than 10 %
+                                           # above pass-through's is out (the family's "worse" verdict)
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,11 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
     from ..sim.runner import run_lockstep, settings_from_config
     from ..sim.scenarios import get_scenario
 
+    not_tuning = sorted(set(seeds) - set(TUNING_SEEDS))
+    if not_tuning:
+        raise UserError(f"closed-loop estimate: seeds {not_tuning} are not tuning seeds "
+                        f"({', '.join(map(str, TUNING_SEEDS))}); it chooses the model, so it must not see "
+                        f"the evaluation or validation seeds")
     base = load_config(config_path, validate_model=False)
     defaults = SimParams()
     ecu = defaults.ecu if isinstance(defaults.ecu, EcuParams) else EcuParams()
@@ -79,3 +96,48 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
             if progress is not None:
                 progress.update(1)
     return rows
+
+
+@dataclass(frozen=True)
+class ClosedLoopScore:
+    """One variant over the seeds: what the choice compares."""
+
+    variant: str
+    mean_max_abs_lateral_error_m: float
+    mean_rms_sw_rate_rad_s: float
+    cost: float                 # mean over seeds of (max |e| / pass-through's + RMS rate / pass-through's) / 2
+    completed: bool             # on every seed
+    eligible: bool              # completed, and the rate within RATE_WORSE_FACTOR of pass-through's
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def score_variants(rows: list[dict], original: str = "original") -> dict[str, ClosedLoopScore]:
+    """Per variant (rows: `ClosedLoopRow.to_dict()`, pass-through named `original` on every seed): the
+    means and the cost, both of the paper's figures relative to pass-through on the same seed, weighted
+    equally (1 = pass-through; the paper's case, +44.4 % and +26.7 %, is 0.64)."""
+    base = {r["seed"]: r for r in rows if r["variant"] == original}
+    if not base:
+        raise ValueError(f"score_variants: no {original!r} rows to compare with")
+    scores = {}
+    for name in dict.fromkeys(r["variant"] for r in rows):
+        own = [r for r in rows if r["variant"] == name]
+        e = sum(r["max_abs_lateral_error_m"] for r in own) / len(own)
+        rate = sum(r["rms_sw_rate_rad_s"] for r in own) / len(own)
+        cost = sum(0.5 * (r["max_abs_lateral_error_m"] / base[r["seed"]]["max_abs_lateral_error_m"]
+                          + r["rms_sw_rate_rad_s"] / base[r["seed"]]["rms_sw_rate_rad_s"]) for r in own) / len(own)
+        rate_cap = RATE_WORSE_FACTOR * sum(base[r["seed"]]["rms_sw_rate_rad_s"] for r in own) / len(own)
+        done = all(r["completed"] for r in own)
+        scores[name] = ClosedLoopScore(name, e, rate, cost, done, done and math.isfinite(cost) and rate <= rate_cap)
+    return scores
+
+
+def closed_loop_choice(scores: dict[str, ClosedLoopScore], candidates: list[str]) -> str | None:
+    """The eligible candidate (completed every seed, RMS rate at most 10 % above pass-through) with the
+    smallest cost: max error and steering activity both count, as in the paper's two figures; None when
+    none is eligible (the caller falls back to CE)."""
+    eligible = [scores[name] for name in candidates if name in scores and scores[name].eligible]
+    if not eligible:
+        return None
+    return min(eligible, key=lambda s: (s.cost, s.mean_max_abs_lateral_error_m)).variant
