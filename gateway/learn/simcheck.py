@@ -67,6 +67,8 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
     from ..sim.runner import run_lockstep, settings_from_config
     from ..sim.scenarios import get_scenario
 
+    if not seeds:
+        raise UserError("closed-loop estimate: no seeds")
     not_tuning = sorted(set(seeds) - set(TUNING_SEEDS))
     if not_tuning:
         raise UserError(f"closed-loop estimate: seeds {not_tuning} are not tuning seeds "
