@@ -201,3 +201,27 @@ def test_settings_refuse_evaluation_seeds(tmp_path):
                            str(tmp_path / "s")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "evaluation seeds" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_calibration_drives_are_reused_only_while_their_inputs_match(tmp_path):
+    """A calibration with other settings (starts, sim check) re-uses the plant's shadow-mode drives; drives
+    recorded for another source config are recorded again."""
+    from dbw_gateway.evaluate import family_gateways as fg
+
+    source = tmp_path / "car.yaml"
+    source.write_text(DEFAULT_CONFIG.read_text())
+    task = fg.CalibrationTask(("mkz", "delay", 0.2), str(tmp_path), str(source), "model.onnx")
+    folder = fg.calibration_dir(tmp_path, task.key)
+    folder.mkdir(parents=True)
+    logs = [folder / f"shadow-road{road}.blf" for road in fg.CALIBRATION_ROAD_SEEDS]
+    for log in logs:
+        log.write_bytes(b"drive")
+    (folder / "recording.json").write_text(json.dumps(fg._recording_inputs(task)))
+    assert fg.drives_recorded(task, folder)
+    assert fg._record(task, folder, None, source) == logs        # nothing driven: config None is never used
+    assert fg._inputs(task)["sim_check"] is fg.CALIBRATION_SIM_CHECK is True
+    logs[-1].unlink()
+    assert not fg.drives_recorded(task, folder)
+    logs[-1].write_bytes(b"drive")
+    source.write_text(DEFAULT_CONFIG.read_text() + "\n# another car\n")
+    assert not fg.drives_recorded(task, folder)

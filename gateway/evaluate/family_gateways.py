@@ -28,8 +28,11 @@ LATERAL_ERROR_ROLE = "planner_lateral_error"
 LATERAL_ERROR_SIGNAL = {"message": "PlannerStatus", "signal": "LAT_ERR"}
 # Calibration drives: the rich-excitation road from these road seeds (not the evaluation roads 21-25,
 # not the warm-up road 41, not the training roads 11-14), driven in shadow mode with the planner's
-# default setting at 20 Hz; about 3 × 100 s of driving.
-CALIBRATION_ROAD_SEEDS = (31, 32, 33)
+# default setting at 20 Hz; about 6 × 110 s of aligned data. Six, not three: on the delay plants three
+# drives (320 s) gave TDNNs of held-out CE 0.87-0.90 that drove the DLC estimate no better than the
+# shipped model; six (660 s) gave CE 0.92-0.93 and a better estimate (escort, tuning seeds 101-102:
+# mean max |e| 0.120 against 0.133 m, the shipped model 0.132 m), for about 40 s more recording a plant.
+CALIBRATION_ROAD_SEEDS = (31, 32, 33, 34, 35, 36)
 CALIBRATION_ROAD_DURATION_S = 80.0
 CALIBRATION_SEED = 901
 # Fewer random starts than the command's default 10: 36 plants are fitted in one campaign.
@@ -158,7 +161,7 @@ def _record(task: CalibrationTask, folder: Path, config, config_path: Path) -> l
     vehicle, actuator, delay = task.key
     logs = [folder / f"shadow-road{road}.blf" for road in CALIBRATION_ROAD_SEEDS]
     done = folder / "recording.json"
-    if done.is_file() and all(log.is_file() for log in logs) and json.loads(done.read_text()) == _recording_inputs(task):
+    if drives_recorded(task, folder):
         return logs
     for road in CALIBRATION_ROAD_SEEDS:
         case = Case(scenario="rich", road_seed=road, duration_s=CALIBRATION_ROAD_DURATION_S, vehicle=vehicle,
@@ -175,6 +178,14 @@ def _record(task: CalibrationTask, folder: Path, config, config_path: Path) -> l
         run_lockstep(scenario, settings, gateway_factory=factory, log_path=log)
     done.write_text(json.dumps(_recording_inputs(task), indent=2))
     return logs
+
+
+def drives_recorded(task: CalibrationTask, folder: Path) -> bool:
+    """Whether `folder` holds every shadow-mode drive of `task`, recorded from the same inputs."""
+    done = folder / "recording.json"
+    logs = [folder / f"shadow-road{road}.blf" for road in CALIBRATION_ROAD_SEEDS]
+    return done.is_file() and all(log.is_file() for log in logs) and \
+        json.loads(done.read_text()) == _recording_inputs(task)
 
 
 def _recording_inputs(task: CalibrationTask) -> dict:

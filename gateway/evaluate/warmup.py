@@ -37,7 +37,7 @@ from .runner import Case, RecordCollector, RunOutcome, Variant, config_for, sim_
 # Issue 12: the warm-up drive is at most 5 minutes of driving on that plant.
 MAX_WARMUP_S = 300.0
 # The warm-up road: the simulator's rich-excitation drive from a road seed that neither training
-# (11-14), the held-out checks (21-25) nor the calibration recordings (31-33) use.
+# (11-14), the held-out checks (21-25) nor the calibration recordings (31-36) use.
 WARMUP_ROAD_SEED = 41
 # Its length in time (the generator's target; the drive ends at the road's end, at most 2× this,
 # which MAX_WARMUP_S caps).
