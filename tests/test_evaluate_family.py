@@ -162,6 +162,28 @@ def test_family_refuses_tuning_seeds(tmp_path):
     assert "tuning seeds" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_family_tuning_flag_takes_only_tuning_seeds(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--tuning", "--seeds", "1",
+                           "-o", str(tmp_path / "f")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "not tuning seeds" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_select_picks_plants_out_of_the_design_without_rotating_it():
+    ax = {"vehicles": ("mkz", "escort"), "actuators": ("delay", "hydraulic"), "planners": ("pure_pursuit",),
+          "rates": design.COMMAND_RATES_HZ}
+    full = design.full_design(ax)
+    picked = design.select(full, rates=(100.0,), delays=(0.1,), setting_kinds=("rule",))
+    assert len(picked) == 4                          # one plant per car × actuator
+    (one,) = [r for r in picked if r[0].vehicle == "mkz" and r[0].actuator == "hydraulic"]
+    assert one[0] == design.Plant("mkz", "hydraulic", "pure_pursuit", "rule", 100.0, 0.1)
+    covering = design.covering_design(ax)
+    picked = design.select(covering, rates=(20.0,))
+    assert picked and all(p.command_hz == 20.0 for p, _ in picked)
+    assert picked == [r for r in covering if r[0].command_hz == 20.0]    # the same plants, in order
+    assert design.select(covering) == covering
+
+
 def test_campaign_on_a_dask_local_cluster_gives_the_pool_results():
     distributed = pytest.importorskip("dask.distributed")
     cases = [Case(scenario="dlc", speed_kmh=30.0, seed=SEED, lookahead_gain_s=k) for k in (0.3, 0.45)]

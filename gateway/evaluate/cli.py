@@ -31,7 +31,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--lookahead", default=None, help="comma list of planner look-ahead gains k [s]")
     parser.add_argument("--dynamics", default=None, help="st, mb or st,mb")
     parser.add_argument("--speeds", default=None, help="sweep: comma list of km/h")
-    parser.add_argument("--delays", default=None, help="sweep: comma list of s")
+    parser.add_argument("--delays", default=None, help="sweep / family: comma list of s")
+    parser.add_argument("--rates", default=None, help="family: only the plants at these command rates (comma list of Hz)")
+    parser.add_argument("--settings", default=None,
+                        help="family: only the plants at these planner settings (comma list of rule,best)")
+    parser.add_argument("--tuning", action="store_true",
+                        help="family: on tuning seeds (default 101) to diagnose a case; never the acceptance")
     parser.add_argument("--scenarios", default=None,
                         help="sweep / family: comma list of scenario names (family: dlc, uturn, road21, road22)")
     parser.add_argument("--roads", default=None, help="drives: comma list of road seeds (default: the held-out)")
@@ -73,6 +78,16 @@ def _ints(text: str | None, what: str) -> tuple[int, ...] | None:
 
 def _words(text: str | None) -> tuple[str, ...] | None:
     return None if text is None else tuple(w.strip() for w in text.split(",") if w.strip())
+
+
+def _settings(text: str | None) -> tuple[str, ...] | None:
+    from .family_design import SETTING_KINDS
+
+    kinds = _words(text)
+    for kind in kinds or ():
+        if kind not in SETTING_KINDS:
+            raise UserError(f"--settings: {kind!r} unknown (known: {', '.join(SETTING_KINDS)})")
+    return kinds
 
 
 def warmup_from(seconds: float | None):
@@ -121,7 +136,8 @@ def run(args: argparse.Namespace) -> int:
                           gateways=gateways, lateral=lateral, work_dir=args.work, limit=args.limit,
                           vehicles=_words(args.vehicles), actuators=_words(args.actuators),
                           planners=_words(args.planners), scenarios=_words(args.scenarios),
-                          warmup=warmup)
+                          warmup=warmup, rates=_floats(args.rates, "rates"), delays=_floats(args.delays, "delays"),
+                          setting_kinds=_settings(args.settings), tuning=args.tuning)
     elif args.what == "settings":
         settings.run_settings(config_path=config_path, base=base, out_dir=out, jobs=args.jobs,
                               progress=not args.no_progress, seeds=_ints(args.seeds, "seeds"),

@@ -233,16 +233,24 @@ def plot(data: dict, path: Path) -> Path:
 def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: int | None, progress: bool,
                full: bool = False, seeds=None, gateways=None, lateral=None, cluster: str | None = None,
                work_dir: Path | None = None, limit: int | None = None, quiet: bool = False,
-               vehicles=None, actuators=None, planners=None, scenarios=None, warmup: Warmup | None = None) -> dict:
+               vehicles=None, actuators=None, planners=None, scenarios=None, warmup: Warmup | None = None,
+               rates=None, delays=None, setting_kinds=None, tuning: bool = False) -> dict:
     started = time.perf_counter()
     if base.model is None:
         raise UserError(f"{config_path}: model: the config names no model to evaluate")
-    seeds = tuple(seeds or FAMILY_SEEDS)
-    bad = set(seeds) & set(protocol.TUNING_SEEDS)
-    if bad:
-        raise UserError(f"--seeds: {sorted(bad)} are tuning seeds; the family evaluates on evaluation seeds only")
-    ax = design.axes()
+    seeds = tuple(seeds or (protocol.TUNING_SEEDS[:1] if tuning else FAMILY_SEEDS))
     notes = []
+    if tuning:   # diagnosing a case on seeds the acceptance never sees; evaluation seeds stay apart
+        bad = set(seeds) - set(protocol.TUNING_SEEDS)
+        if bad:
+            raise UserError(f"--tuning: {sorted(bad)} are not tuning seeds {list(protocol.TUNING_SEEDS)}")
+        notes.append(f"TUNING seeds {list(seeds)} (--tuning): a diagnosis, not the acceptance.")
+    else:
+        bad = set(seeds) & set(protocol.TUNING_SEEDS)
+        if bad:
+            raise UserError(f"--seeds: {sorted(bad)} are tuning seeds; the family evaluates on evaluation seeds "
+                            f"only (--tuning to diagnose on them)")
+    ax = design.axes()
     if not ax["world"]:
         notes.append("gateway/sim/world.py is missing: only today's car, ECU and planner.")
     for key, chosen in (("vehicles", vehicles), ("actuators", actuators), ("planners", planners)):
@@ -265,6 +273,13 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
         rows_design = [(p, tuple(s for s in sc if s in scenarios)) for p, sc in rows_design]
         rows_design = [(p, sc) for p, sc in rows_design if sc]
         notes.append(f"only the scenarios {list(scenarios)} (--scenarios).")
+    rows_design = design.select(rows_design, rates=rates, delays=delays, setting_kinds=setting_kinds)
+    if rates or delays or setting_kinds:
+        if not rows_design:
+            raise UserError("--rates / --delays / --settings: no plant of the design has them"
+                            + ("" if full else " (--full for every rate × delay × setting)"))
+        notes.append(f"only the plants at rates {list(rates or ax['rates'])} Hz, delays "
+                     f"{list(delays or design.DELAYS_S)} s, settings {list(setting_kinds or design.SETTING_KINDS)}.")
     if limit:
         rows_design = rows_design[:limit]
         notes.append(f"only the first {limit} plants of the design (--limit).")

@@ -101,6 +101,16 @@ def covering_design(ax: dict) -> list[tuple[Plant, tuple[str, ...]]]:
     return out
 
 
+def select(design: list[tuple[Plant, tuple[str, ...]]], *, rates=None, delays=None,
+           setting_kinds=None) -> list[tuple[Plant, tuple[str, ...]]]:
+    """The design's plants at the given command rates, delays and setting kinds (None = any): one plant
+    picked out of the design (e.g. `--full` then one rate, delay and setting) without changing which
+    plants the covering design drives (filtering the axes would rotate its Latin square)."""
+    return [(p, sc) for p, sc in design
+            if (not rates or p.command_hz in rates) and (not delays or p.delay_s in delays)
+            and (not setting_kinds or p.setting_kind in setting_kinds)]
+
+
 def scenario_case(plant: Plant, scenario: str, seed: int, publish_lateral_error: bool) -> Case:
     """The simulator case of one plant and scenario name (see SCENARIOS)."""
     # pure pursuit's setting is its look-ahead gain (Case.lookahead_gain_s); others carry `setting`
