@@ -41,6 +41,18 @@ is not judged without the lateral error: measured, the swing count of stretches 
 went away" rule sent g to 1 or 0 by where the windows fell. What is judged is the try (a baseline
 that oscillates, pooled over a minute) and harm (pooled over 90 s at full gain).
 
+**Either way, a correction the model's own checks keep cutting is not given**: where the model's
+per-cycle checks (`MODEL_CHECK_REASONS`: its inputs outside the training range, a high residual, ...)
+take a live correction away more than `CUT_MAX_PER_MIN` times a minute of eligible driving (pooled,
+at least `CUT_MIN_COUNT` cuts), g is 0 (reason `intermittent`). Each cut drops u1 to 0 at once (the
+pass-through is exact) just as the manoeuvre leaves the model's range, and the rest of it is driven
+uncompensated from a state the correction shaped: on the hydraulic actuator at τ = 0.1 s (MKZ, 100 Hz,
+pure pursuit 0.35, tuning seeds 101-103) the full correction made the DLC's max error 5.6-9.2 % worse
+although, with the range check lifted, the same correction makes it 41 % better (seed 101). Neither
+rule above can see this: they judge only the eligible cycles, which are the ones the model is in range.
+The rate does not depend on g (the cut is counted on the correction before g), so it is known before
+any correction is applied: the paper's plant is cut 0.5 times a minute, that hydraulic plant 14-19.
+
 The stability guard (gateway/guard.py) latching `unstable` cuts g by `UNSTABLE_BACKOFF` at once.
 
 Pure class, O(1) per model-grid cycle, no I/O. `state()` and `restore()` give and take the JSON-ready
@@ -100,11 +112,20 @@ G_MIN = 0.05                   # below this g is 0 (a 5 % share corrects nothing
 G_START = 0.3
 G_STOP = 0.15
 RETRY_WINDOWS = 8              # without lateral error, after harm: windows before trying again
+# Cuts of a live correction by the model's own per-cycle checks (the core's reasons of that name): more
+# than CUT_MAX_PER_MIN a minute of eligible driving (pooled over the drive, at least CUT_MIN_COUNT of
+# them) and g is 0. Measured on the warm-up road at g = 1, tuning seed 101: the paper's plant (MKZ,
+# delay actuator, 20 Hz, τ 0.2 s) 2 cuts in 4.3 min (0.5/min); MKZ and Escort on the hydraulic actuator,
+# 100 Hz, τ 0.1 s: 57 cuts in 3.0 and 3.2 min (19 and 18/min), u1 3.9-4.9° at the cut (7-8° in the DLC).
+MODEL_CHECK_REASONS = frozenset(("out_of_range", "residual_high", "implausible", "non_finite"))
+CUT_MAX_PER_MIN = 5.0
+CUT_MIN_COUNT = 3
 
 # Objectives and phases (telemetry `g_reason` says which and why).
 LATERAL = "lateral"            # the planner's lateral error is the objective
 OSCILLATION = "oscillation"    # no lateral error: the baseline oscillates, the correction must remove it
 CALM = "calm"                  # no lateral error, no oscillation: stays out (inactive)
+INTERMITTENT = "intermittent"  # the model's checks keep cutting the correction: g = 0 (either objective)
 BASELINE = "baseline"          # first window(s) at g = 0
 OFF = "off"                    # adaptation disabled: g fixed
 
@@ -133,7 +154,7 @@ class AdaptationSettings:
 class _Window:
     """Running sums of one window."""
 
-    __slots__ = ("duration", "n", "rate_sq", "swings", "lat_n", "g_sum", "shadow_n",
+    __slots__ = ("duration", "n", "rate_sq", "swings", "lat_n", "g_sum", "shadow_n", "cuts",
                  "s_dd", "s_fd", "s_cc", "s_fc")
 
     def __init__(self) -> None:
@@ -147,6 +168,7 @@ class _Window:
         self.lat_n = 0
         self.g_sum = 0.0
         self.shadow_n = 0                 # cycles in shadow mode (g = 0 evidence)
+        self.cuts = 0                     # live correction taken away by the model's checks
         self.s_dd = self.s_fd = self.s_cc = self.s_fc = 0.0
 
 
@@ -182,11 +204,16 @@ class GainAdaptation:
         self._confirm = self._on_swings = self._on_n = 0
         self._on_rate_sq = self._on_time = 0.0
         self._wait = 0
+        # Cuts of the live correction by the model's checks, pooled over the drive: count, eligible s.
+        self._cut_n = 0
+        self._cut_time = 0.0
+        self._live = False                # the last cycle was eligible (a correction was live)
         self._w = _Window()
         self._swings = SwingTracker(SWING_HYSTERESIS_RAD)
         self._restart_signals()
 
     def _restart_signals(self) -> None:
+        self._live = False
         self._t = math.nan
         self._u2 = math.nan
         self._swings.reset()
@@ -199,11 +226,13 @@ class GainAdaptation:
     # ------------------------------------------------------------------------------------ per cycle
 
     def update(self, t: float, u2: float, error: float, u1_applied: float, speed: float,
-               lateral_error: float, eligible: bool, shadow: bool = False) -> float:
+               lateral_error: float, eligible: bool, shadow: bool = False, model_check: bool = False) -> float:
         """One model-grid cycle. `error` = u2 − θ; `eligible`: the loop ran normally, correction scheduled in.
 
         `shadow`: the correction was computed but not applied (mode shadow): the cycle is g = 0
         evidence whatever g is, and only the lateral estimate may move g (it needs no applied u1).
+        `model_check`: one of the model's own checks (MODEL_CHECK_REASONS) held the correction back;
+        right after an eligible cycle that is a cut of the live correction.
         """
         if self.phase == OFF:
             return self.gain
@@ -223,7 +252,11 @@ class GainAdaptation:
         delay[i] = u1_applied
         self._delay_i = (i + 1) % len(delay)
         if not eligible or not speed >= MIN_SPEED_M_S or error != error:
+            if model_check and self._live and speed >= MIN_SPEED_M_S:
+                self._w.cuts += 1
+            self._live = False
             return self.gain
+        self._live = True
         w = self._w
         w.duration += dt
         w.n += 1
@@ -291,10 +324,20 @@ class GainAdaptation:
                                    "osc_per_min": _r(osc), "u2_rate_rms": _r(rate), "g_star": None,
                                    "excitation_m": None}
         self.windows += 1
+        self._cut_n += w.cuts
+        self._cut_time += w.duration
+        cuts_per_min = 60.0 * self._cut_n / self._cut_time
+        figures["cuts"] = w.cuts
+        figures["cuts_per_min"] = _r(cuts_per_min)
         if w.n and w.lat_n >= LAT_COVERAGE * w.n:
             self._lateral_window(w, g_w, figures)
         else:
             self._oscillation_window(g_w, osc, rate, shadow=w.shadow_n * 2 > w.n)
+        if self._cut_n >= CUT_MIN_COUNT and cuts_per_min > CUT_MAX_PER_MIN:
+            # After the rule, so that its evidence (baseline, pooled estimate) still accumulates.
+            self.gain = 0.0
+            self.reason = (f"{INTERMITTENT}: the model's checks cut the correction {cuts_per_min:.0f} times "
+                           f"a minute, g 0")
         figures["decision"] = self.reason
         self.last_window = figures
         w.clear()
@@ -402,8 +445,10 @@ class GainAdaptation:
 
     def status(self) -> dict[str, Any]:
         """g, the objective, the reason, and the evidence (baseline, pooled g*, last window)."""
+        cuts_per_min = 60.0 * self._cut_n / self._cut_time if self._cut_time > 0.0 else math.nan
         return {"g": round(self.gain, 4), "phase": self.phase, "reason": self.reason,
                 "g_star": _r(self.g_star), "windows": self.windows, "harms": self.harms,
+                "cuts": self._cut_n, "cuts_per_min": _r(cuts_per_min),
                 "baseline": {k: _r(v) for k, v in self.baseline.items()}, "last_window": self.last_window}
 
     def state(self) -> dict[str, Any]:
@@ -411,7 +456,8 @@ class GainAdaptation:
         return {"g": self.gain, "phase": self.phase, "reason": self.reason,
                 "baseline": {k: _r(v) for k, v in self.baseline.items()},
                 "pool_w": self._pool_w, "pool_wg": self._pool_wg, "harms": self.harms, "wait": self._wait,
-                "baseline_sums": [self._base_swings, self._base_rate_sq, self._base_n, self._base_windows]}
+                "baseline_sums": [self._base_swings, self._base_rate_sq, self._base_n, self._base_windows],
+                "cut_sums": [self._cut_n, self._cut_time]}
 
     def restore(self, state: dict[str, Any]) -> bool:
         """Take a persisted state back; False (and nothing changed) when it does not parse."""
@@ -426,6 +472,8 @@ class GainAdaptation:
             harms, wait = int(state.get("harms", 0)), int(state.get("wait", 0))
             sums = state.get("baseline_sums", [0, 0.0, 0, 0])
             swings, rate_sq, n, windows = int(sums[0]), float(sums[1]), int(sums[2]), int(sums[3])
+            cuts = state.get("cut_sums", [0, 0.0])     # absent in a state file from before the rule
+            cut_n, cut_time = int(cuts[0]), float(cuts[1])
         except (KeyError, TypeError, ValueError, AttributeError):
             return False
         if not (0.0 <= g <= 1.0) or phase not in (LATERAL, OSCILLATION, CALM, BASELINE) \
@@ -440,6 +488,8 @@ class GainAdaptation:
         self.harms, self._wait = max(0, harms), max(0, wait)
         if min(swings, n, windows) >= 0 and rate_sq >= 0.0:
             self._base_swings, self._base_rate_sq, self._base_n, self._base_windows = swings, rate_sq, n, windows
+        if cut_n >= 0 and cut_time >= 0.0 and math.isfinite(cut_time):
+            self._cut_n, self._cut_time = cut_n, cut_time
         return True
 # Pass-through reasons under which the loop still ran as it would at g = 0 (baseline evidence):
 # compensating (at whatever g), and shadow mode (everything ran, the planner's command went out).
@@ -472,7 +522,7 @@ class LoopSupervisor:
         reason = obs.reason
         eligible = reason in _BASELINE_REASONS and obs.u1_before_g != 0.0
         self.gain = adaptation.update(obs.t, obs.u2, obs.error, u1, obs.speed, obs.planner_lateral_error,
-                                      eligible, reason == SHADOW)
+                                      eligible, reason == SHADOW, reason in MODEL_CHECK_REASONS)
         self.reason = UNSTABLE if said else adaptation.reason
         return said or None
 

@@ -15,7 +15,9 @@ import pytest
 
 from dbw_gateway.adaptation import (
     CALM,
+    CUT_MAX_PER_MIN,
     G_MIN,
+    INTERMITTENT,
     LATERAL,
     OFF,
     OSCILLATION,
@@ -54,8 +56,10 @@ def _delay_displacement(e: np.ndarray) -> np.ndarray:
 
 
 def _drive(adapt: GainAdaptation, seconds: float, lateral_share: float, *, t0: float = 0.0,
-           with_lateral: bool = True, seed: int = 1) -> list[float]:
-    """Feed a drive whose lateral error is `lateral_share` × the delay's displacement (+ noise)."""
+           with_lateral: bool = True, seed: int = 1, cut_every_s: float = math.inf) -> list[float]:
+    """Feed a drive whose lateral error is `lateral_share` × the delay's displacement (+ noise).
+
+    `cut_every_s`: every so often one cycle in which a model check holds the correction back."""
     n = int(seconds / T)
     e = _steering_error(n, seed)
     y = lateral_share * _delay_displacement(e)
@@ -64,7 +68,9 @@ def _drive(adapt: GainAdaptation, seconds: float, lateral_share: float, *, t0: f
     gains = []
     for k in range(n):
         lat = float(y[k]) if with_lateral else math.nan
-        gains.append(adapt.update(t0 + k * T, 0.1 * math.sin(0.3 * k * T), float(e[k]), 0.0, V, lat, True))
+        cut = k > 0 and int(k * T / cut_every_s) != int((k - 1) * T / cut_every_s)
+        gains.append(adapt.update(t0 + k * T, 0.1 * math.sin(0.3 * k * T), float(e[k]), 0.0, V, lat, not cut,
+                                  model_check=cut))
     return gains
 
 
@@ -109,12 +115,13 @@ def test_ineligible_cycles_and_low_speed_do_not_count():
 
 
 def _oscillating(adapt: GainAdaptation, seconds: float, t0: float, swing_hz: float,
-                 amplitude_deg: float = 20.0) -> None:
-    """No lateral error; u2 swings ±amplitude_deg at swing_hz (0 = calm)."""
+                 amplitude_deg: float = 20.0, cut_every_s: float = math.inf) -> None:
+    """No lateral error; u2 swings ±amplitude_deg at swing_hz (0 = calm); a model-check cut every so often."""
     for k in range(int(seconds / T)):
         t = t0 + k * T
         u2 = math.radians(amplitude_deg) * math.sin(2 * math.pi * swing_hz * t) if swing_hz else 0.0
-        adapt.update(t, u2, 0.01, 0.0, V, math.nan, True)
+        cut = k > 0 and int(k * T / cut_every_s) != int((k - 1) * T / cut_every_s)
+        adapt.update(t, u2, 0.01, 0.0, V, math.nan, not cut, model_check=cut)
 
 
 def test_without_lateral_error_a_calm_baseline_stays_out():
@@ -159,6 +166,77 @@ def test_without_lateral_error_a_much_busier_command_ends_the_try_at_once():
     assert adapt.gain == 0.5
     _oscillating(adapt, 15.0, 60.5, 1.0)       # one window at g = 0.5 with 3.3× the command's rate
     assert adapt.gain == 0.0 and "much busier" in adapt.reason
+
+
+# ---------------------------------------------------------------------- cuts by the model's checks
+# (the hydraulic actuator at τ 0.1 s: the range check cut the live correction 14-19 times a minute and
+# the DLC's max error got 6-9 % worse at g = 1 while every eligible window looked helpful)
+
+def test_a_correction_the_model_keeps_cutting_gets_no_gain_with_the_lateral_error():
+    clean = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    _drive(clean, 46.0, 1.0)                         # the delay explains the error: g rises
+    assert clean.gain > 0.9
+    cut = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    gains = _drive(cut, 46.0, 1.0, cut_every_s=3.0)  # the same drive, the model's checks cut 20 times a minute
+    assert max(gains) == 0.0 and cut.reason.startswith(INTERMITTENT)
+    assert cut.g_star == pytest.approx(1.0, abs=0.2)  # the lateral evidence still accumulates
+    assert cut.status()["cuts_per_min"] == pytest.approx(20.0, rel=0.1)
+
+
+def test_a_correction_the_model_keeps_cutting_gets_no_gain_without_the_lateral_error():
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    _oscillating(adapt, 120.5, 0.0, 0.5, cut_every_s=4.0)  # an oscillating baseline, 15 cuts a minute
+    assert adapt.gain == 0.0 and adapt.reason.startswith(INTERMITTENT)
+    assert adapt.baseline["osc_per_min"] > 25.0     # the try's evidence is there; the cuts veto it
+
+
+def test_rare_cuts_leave_the_gain_alone():
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    every = 60.0 / (0.5 * CUT_MAX_PER_MIN)           # half the limit
+    _drive(adapt, 46.0, 1.0, cut_every_s=every)
+    assert adapt.gain > 0.9 and not adapt.reason.startswith(INTERMITTENT)
+
+
+def test_a_run_of_model_check_cycles_is_one_cut_and_other_reasons_are_none():
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0))
+    for k in range(int(61.0 / T)):
+        phase = k % 40                               # every 2 s: 10 cycles held back by a model check
+        held = 20 <= phase < 30                      # (one cut), then 5 cycles stale (no cut)
+        stale = 30 <= phase < 35
+        adapt.update(k * T, 0.0, 0.01, 0.0, V, math.nan, not (held or stale), model_check=held)
+    # one cut per 2 s, of which 1.25 s eligible: 48 a minute of eligible driving (not one per cycle: 480)
+    assert adapt.windows >= 2 and adapt.status()["cuts_per_min"] == pytest.approx(48.0, rel=0.05)
+    other = GainAdaptation(AdaptationSettings(window_s=15.0))
+    for k in range(int(61.0 / T)):
+        off = k % 40 >= 30                           # not eligible for another reason: no cut
+        other.update(k * T, 0.0, 0.01, 0.0, V, math.nan, not off)
+    assert other.windows >= 2 and other.status()["cuts"] == 0
+
+
+def test_cut_evidence_survives_a_restart_and_an_older_state_still_restores():
+    adapt = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    _drive(adapt, 31.0, 1.0, cut_every_s=3.0)
+    state = json.loads(json.dumps(adapt.state()))
+    fresh = GainAdaptation(AdaptationSettings(window_s=15.0, step=0.5))
+    assert fresh.restore(state) and fresh.status()["cuts"] == adapt.status()["cuts"] >= 10
+    _drive(fresh, 16.0, 1.0, t0=100.0)               # one clean window does not outweigh the pooled cuts
+    assert fresh.gain == 0.0 and fresh.reason.startswith(INTERMITTENT)
+    older = {k: v for k, v in state.items() if k != "cut_sums"}
+    assert GainAdaptation().restore(older)
+
+
+def test_supervisor_counts_a_model_check_after_a_live_correction_as_a_cut():
+    sup = LoopSupervisor(GainAdaptation(AdaptationSettings(window_s=15.0)), StabilityGuard())
+    obs = GridObservation()
+    for k in range(int(31.0 / T)):
+        obs.t, obs.u2, obs.angle, obs.yaw_rate_desired = k * T, 0.0, 0.0, 0.0
+        obs.speed, obs.error, obs.u1_applied, obs.u1_before_g = V, 0.01, 0.0, 0.02
+        obs.reason = "out_of_range" if k % 20 == 10 else ("stale_reports" if k % 20 == 15 else "")
+        sup.observe(obs)
+    # out_of_range once a second (stale_reports is no cut), 0.9 s of it eligible: 66.7 a minute
+    status = sup.status()
+    assert status["cuts_per_min"] == pytest.approx(66.7, rel=0.05)
+    assert sup.gain == 0.0 and sup.reason.startswith(INTERMITTENT)
 
 
 def test_guard_trip_cuts_g_at_once():
