@@ -115,7 +115,8 @@ def test_closed_loop_estimate_drives_every_gateway_on_the_fitted_plant(calibrate
 
 
 def test_the_closed_loop_estimate_chooses_when_it_runs(calibrated):
-    """What is shipped is the eligible candidate with the smallest closed-loop max |e|, whatever CE says;
+    """What is shipped is the eligible candidate with the smallest closed-loop cost (max |e| and RMS rate,
+    each relative to pass-through), whatever CE says;
     the report names the criterion and shows both the open-loop and the closed-loop columns."""
     result, out = calibrated
     scores = result.report["closed_loop_scores"]
@@ -123,7 +124,8 @@ def test_the_closed_loop_estimate_chooses_when_it_runs(calibrated):
     eligible = [r for r in candidates if scores[candidate_name(r)]["eligible"]]
     chosen = next(r for r in result.table if r.get("chosen"))
     if eligible:
-        best = min(eligible, key=lambda r: scores[candidate_name(r)]["mean_max_abs_lateral_error_m"])
+        best = min(eligible, key=lambda r: (scores[candidate_name(r)]["cost"],
+                                            scores[candidate_name(r)]["mean_max_abs_lateral_error_m"]))
         assert chosen is best and result.criterion == CRITERION_CLOSED_LOOP
     else:
         assert result.criterion.startswith(CRITERION_CE) and chosen["ce"] == max(r["ce"] for r in candidates)
