@@ -152,6 +152,12 @@ def test_choice_follows_the_closed_loop_estimate_and_ce_without_it():
     # both figures count: a smaller max |e| bought with much more steering activity loses
     costly = [closed[0], run(candidate_name(rows[0]), 0.11, 0.95), run(candidate_name(rows[1]), 0.13, 0.6)]
     assert choose_candidate(rows, score_variants(costly)) == (rows[1], CRITERION_CLOSED_LOOP)
+    # a candidate that leaves the road (max |e| > 2 m) is not eligible, however much better than a
+    # pass-through that left it too: the estimate then ranks failures
+    off_road = [run("original", 20.0, 1.0), run(candidate_name(rows[0]), 9.0, 0.7),
+                run(candidate_name(rows[1]), 12.0, 0.7)]
+    best, criterion = choose_candidate(rows, score_variants(off_road))
+    assert best is rows[1] and criterion.startswith(CRITERION_CE) and criterion != CRITERION_CE
     # a candidate that steers more than 10 % harder than pass-through, or fails a seed, is not eligible
     closed[1] = run(candidate_name(rows[0]), 0.11, 1.2)
     assert choose_candidate(rows, score_variants(closed)) == (rows[1], CRITERION_CLOSED_LOOP)
@@ -191,3 +197,25 @@ def test_cli_exit_2_and_one_line_for_a_missing_signal(logs, tmp_path):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "torque" in lines[0] and "Traceback" not in result.stderr
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 11): on this plant the original leaves the road; the actuator "
+                   "fitted to three 25 s logs has a 0.12 s lag (true 0.05 s), on it every gateway leaves the road, "
+                   "and the model calibrate ships leaves it on the true plant (7-10 m) where the shipped one "
+                   "stays within 0.38-0.48 m (tuning seeds 101-103)")
+def test_the_calibrated_gateway_beats_the_shipped_one_on_this_car(calibrated):
+    """Issue 11's test: on the test plant itself (its true 0.30 s delay and 0.05 s lag, not the fitted
+    actuator), DLC at the rule's k, full correction, on tuning seed 102 (the choice saw only 101): the
+    calibrated model's closed-loop cost (max |e| and RMS rate relative to pass-through) is lower than
+    the shipped model's, and it keeps the car closer to the path."""
+    from dbw_gateway.config import load_config
+
+    result, _ = calibrated
+    shipped = Path(load_config(CONFIG).model.path)
+    plant = ActuatorFit(PLANT_DELAY_S, PLANT_LAG_S, PLANT_DELAY_S, 0.0, 0.0, 0.0, 1)
+    rows = closed_loop_estimate(CONFIG, {"original": None, "shipped": shipped, "calibrated": result.model_path},
+                                plant, seeds=(102,))
+    scores = score_variants([r.to_dict() for r in rows])
+    assert scores["calibrated"].completed and scores["shipped"].completed
+    assert scores["calibrated"].cost < scores["shipped"].cost
+    assert scores["calibrated"].mean_max_abs_lateral_error_m < scores["shipped"].mean_max_abs_lateral_error_m

@@ -82,7 +82,8 @@ def _criterion_line(summary: dict) -> str:
     if summary["closed_loop"] is None:
         return f"Chosen: {what}, by **held-out CE** (the closed-loop estimate was skipped, `--no-sim-check`)."
     return (f"Chosen: {what}, by **held-out CE**: no candidate was eligible in the closed-loop estimate (each "
-            f"either failed a seed or steered more than 10 % harder than pass-through).")
+            f"either failed or left the road (max |e| > 2 m) on a seed, or steered more than 10 % harder than "
+            f"pass-through).")
 
 
 def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -> Path:
@@ -134,7 +135,7 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
     lines += ["", "CC, CE and RMSE: the held-out windows of these logs (the input config's model at its own horizon "
               "τ). Closed loop: the simulator's estimate below, means over its seeds; cost = mean over seeds of "
               "(max \\|e\\| / pass-through's + RMS steering-wheel rate / pass-through's) / 2 (pass-through 1); "
-              "eligible = completed every seed with an RMS steering-wheel rate at most 10 % above pass-through's.", "",
+              "eligible = completed every seed, on the road (max \\|e\\| ≤ 2 m) on every seed, with an RMS steering-wheel rate at most 10 % above pass-through's.", "",
               "## Table II for this car (default feature set)", "", table2_markdown(summary["train"]).rstrip(), ""]
     lines += ["## Closed-loop estimate in the simulator", ""]
     if summary["closed_loop"] is None:

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..evaluate.protocol import RULE_LOOKAHEAD_GAIN_S, TUNING_SEEDS
+from ..evaluate.verdict import DIVERGED_MAX_ERROR_M
 from .actuator_fit import ActuatorFit
 
 SCENARIO = "dlc"
@@ -31,6 +32,10 @@ LOOKAHEAD_GAIN_S = RULE_LOOKAHEAD_GAIN_S   # the tuning rule's look-ahead, the p
 SEEDS = TUNING_SEEDS[:2]                   # tuning seeds only: the estimate chooses the model
 RATE_WORSE_FACTOR = 1.10                   # a candidate whose mean RMS steering-wheel rate is more than 10 %
                                            # above pass-through's is out (the family's "worse" verdict)
+# A candidate that leaves the road on any seed of the estimate is out, whatever its cost: when every
+# gateway diverges on the fitted plant, the estimate ranks failures and says nothing (the family's
+# "diverged" verdict, gateway.evaluate.verdict).
+ON_ROAD_MAX_ERROR_M = DIVERGED_MAX_ERROR_M
 
 
 @dataclass(frozen=True)
@@ -109,7 +114,7 @@ class ClosedLoopScore:
     mean_rms_sw_rate_rad_s: float
     cost: float                 # mean over seeds of (max |e| / pass-through's + RMS rate / pass-through's) / 2
     completed: bool             # on every seed
-    eligible: bool              # completed, and the rate within RATE_WORSE_FACTOR of pass-through's
+    eligible: bool              # completed and on the road every seed, the rate within RATE_WORSE_FACTOR
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -131,12 +136,15 @@ def score_variants(rows: list[dict], original: str = "original") -> dict[str, Cl
                           + r["rms_sw_rate_rad_s"] / base[r["seed"]]["rms_sw_rate_rad_s"]) for r in own) / len(own)
         rate_cap = RATE_WORSE_FACTOR * sum(base[r["seed"]]["rms_sw_rate_rad_s"] for r in own) / len(own)
         done = all(r["completed"] for r in own)
-        scores[name] = ClosedLoopScore(name, e, rate, cost, done, done and math.isfinite(cost) and rate <= rate_cap)
+        on_road = all(r["max_abs_lateral_error_m"] <= ON_ROAD_MAX_ERROR_M for r in own)
+        scores[name] = ClosedLoopScore(name, e, rate, cost, done,
+                                       done and on_road and math.isfinite(cost) and rate <= rate_cap)
     return scores
 
 
 def closed_loop_choice(scores: dict[str, ClosedLoopScore], candidates: list[str]) -> str | None:
-    """The eligible candidate (completed every seed, RMS rate at most 10 % above pass-through) with the
+    """The eligible candidate (completed and on the road on every seed, RMS rate at most 10 % above
+    pass-through) with the
     smallest cost: max error and steering activity both count, as in the paper's two figures; None when
     none is eligible (the caller falls back to CE)."""
     eligible = [scores[name] for name in candidates if name in scores and scores[name].eligible]
