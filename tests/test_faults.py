@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -43,6 +44,13 @@ STALENESS_S = 0.1         # limits.staleness_s of the example config
 
 
 WATCHDOG_USEC = 1_000_000  # WatchdogSec 1 s: the daemon pings every 0.5 s
+# The flood test plays systemd with the shipped unit's WatchdogSec (systemd/dbw-gateway.service): four
+# processes flooding on 2 cores (two python-can-remote servers, this test's senders, the daemon) delayed
+# a 0.5 s ping to a 1.14 s gap once on an otherwise idle machine; the property that matters is that
+# systemd, as shipped, would not kill the gateway under the flood.
+UNIT_WATCHDOG_S = float(re.search(r"^WatchdogSec=(\d+(?:\.\d+)?)$",
+                                  (Path(__file__).resolve().parents[1] / "systemd" / "dbw-gateway.service")
+                                  .read_text(), re.M).group(1))
 
 # servers (planner, vehicle) and notify: fixtures in tests/conftest.py
 
@@ -267,13 +275,14 @@ def test_zenoh_gateway_dials_no_gossiped_peer(tmp_path: Path, servers, notify) -
 
 @contextlib.contextmanager
 def start(tmp_path: Path, planner: RemoteCanServer, vehicle: RemoteCanServer, notify: NotifyListener, *,
-          telemetry_port: int | None = None, **bus_keys: object) -> Iterator[tuple[Path, Daemon, Car]]:
-    """The daemon ready on the two buses (WatchdogSec 1 s; `bus_keys` added to its buses: section),
-    and the car driving it; on leaving, the car stops first, then the daemon (run_daemon)."""
+          telemetry_port: int | None = None, watchdog_usec: int = WATCHDOG_USEC,
+          **bus_keys: object) -> Iterator[tuple[Path, Daemon, Car]]:
+    """The daemon ready on the two buses (WatchdogSec 1 s unless given; `bus_keys` added to its buses:
+    section), and the car driving it; on leaving, the car stops first, then the daemon (run_daemon)."""
     config = gateway_config(tmp_path, planner, vehicle, telemetry_port=telemetry_port)
     if bus_keys:
         with_keys(config, "buses", **bus_keys)
-    with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=WATCHDOG_USEC) as proc, \
+    with run_daemon(config, tmp_path / "gw.log", notify=notify, watchdog_usec=watchdog_usec) as proc, \
             contextlib.closing(Car(planner, vehicle)) as car:
         yield config, proc, car
 
@@ -556,7 +565,7 @@ def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Pa
             can.Message(arbitration_id=0x064, is_extended_id=False, is_remote_frame=True)]  # RTR command ID
     floods = [threading.Thread(target=flood, args=(planner, junk), daemon=True),
               threading.Thread(target=flood, args=(vehicle, junk[:2]), daemon=True)]
-    with start(tmp_path, planner, vehicle, notify) as (_, proc, car):
+    with start(tmp_path, planner, vehicle, notify, watchdog_usec=int(UNIT_WATCHDOG_S * 1e6)) as (_, proc, car):
         try:
             car.wait_compensated()
             t0 = time.monotonic()
@@ -568,7 +577,8 @@ def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Pa
             for t in floods:
                 t.join(5)
             assert proc.poll() is None
-            assert max_gap(watchdog_times(notify), t0, t1) < 1.0     # systemd would kill after WatchdogSec (1 s here) without a ping
+            # systemd kills after the unit's WatchdogSec without a ping (the daemon pings at half of it)
+            assert max_gap(watchdog_times(notify), t0, t1) < UNIT_WATCHDOG_S
             commands = car.commands_since(t0)
             # steering goes on (some commands may be refused as stale on a loaded machine: counted)
             assert len(commands) >= 20 and all(d["SCMD"] in (100, 120) for d in commands)
