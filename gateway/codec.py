@@ -19,9 +19,15 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import partial
 from types import MappingProxyType
-from typing import NamedTuple, cast
+from typing import Any, Literal, NamedTuple, cast
 
 import cantools
+from cantools.database.conversion import (
+    IdentityConversion,
+    LinearConversion,
+    LinearIntegerConversion,
+    NamedSignalConversion,
+)
 from cantools.database.utils import create_encode_decode_formats, decode_data, encode_data
 
 from .errors import UserError
@@ -88,11 +94,89 @@ def fit_payload(data: bytes, length: int, needed: int) -> bytes | None:
     return data[:length] if size > length else data + bytes(length - size)
 
 
+def _linear_terms(conversion) -> tuple[float | None, float] | None:
+    """(scale, offset) when cantools' `raw_to_scaled(raw, decode_choices=False)` is exactly
+    `raw * scale + offset` ((None, 0) when it is `raw` itself); None for any other conversion."""
+    if type(conversion) is NamedSignalConversion:   # without choices: its inner conversion's result
+        conversion = conversion._conversion
+    kind = type(conversion)
+    if kind is IdentityConversion:
+        return None, 0
+    if kind is LinearConversion or kind is LinearIntegerConversion:
+        return conversion.scale, conversion.offset
+    return None
+
+
+def _unpack_expression(signals: list) -> str | None:
+    """cantools' bit unpacking of `signals` (`decode_data`'s first step) as an expression of `data`,
+    without the merge with an empty format: None when the signals mix byte orders."""
+    orders = {s.byte_order for s in signals}
+    if orders == {"little_endian"}:
+        return "little(data[::-1])"
+    if orders == {"big_endian"}:
+        return "big(data)"
+    return None
+
+
+def _compiled_decoder(message, names: Iterable[str], keys: Mapping[str, tuple[str, float | None]] | None = None,
+                      ) -> Callable[[bytes], dict[str, float]] | None:
+    """A decoder of the signals `names` of `message` for a payload of exactly its length, compiled
+    once: cantools' own unpack (its formats), then cantools' own `raw_to_scaled` arithmetic written
+    out per signal (`raw * scale + offset`, or `raw` for its identity conversion), so the per-frame
+    work is one bitstruct call and one dict display instead of `decode_data`'s loop of method calls.
+
+    `keys` None: {signal: DBC value} in the message's order, as `Message.decode(data,
+    decode_choices=False)` gives. Else {key: float(DBC value) × factor} for each signal → (key,
+    factor) (the report roles in SI). None when cantools' generic decode must do it (multiplexed,
+    container, mixed byte orders, a conversion other than identity or linear). Equal to cantools on
+    any payload (tests/test_codec.py)."""
+    if message.is_multiplexed() or message.is_container:
+        return None
+    wanted = set(names)
+    signals = [s for s in message.signals if s.name in wanted]   # in the message's order, as cantools builds
+    terms = [_linear_terms(s.conversion) for s in signals]
+    unpack = _unpack_expression(signals) if signals else None
+    if unpack is None or any(t is None for t in terms):
+        return None
+    constants: dict[str, object] = {}
+    values: dict[str, str] = {}
+    for k, (signal, term) in enumerate(zip(signals, terms, strict=True)):
+        assert term is not None
+        scale, offset = term
+        values[signal.name] = f"raw[{signal.name!r}]"
+        if scale is not None:
+            constants[f"s{k}"], constants[f"o{k}"] = scale, offset
+            values[signal.name] += f" * s{k} + o{k}"
+    items = []
+    if keys is None:
+        items = [f"{name!r}: {value}" for name, value in values.items()]
+    else:
+        for k, (name, (key, factor)) in enumerate(keys.items()):    # in the caller's order
+            constants[f"f{k}"] = factor
+            items.append(f"{key!r}: float({values[name]}) * f{k}")
+    formats = create_encode_decode_formats(signals, message.length)
+    constants["little"] = formats.little_endian.unpack
+    constants["big"] = formats.big_endian.unpack
+    source = (f"def make({', '.join(constants)}):\n"
+              f"    def decode(data):\n"
+              f"        raw = {unpack}\n"
+              f"        return {{{', '.join(items)}}}\n"
+              f"    return decode\n")
+    namespace: dict[str, Any] = {}
+    exec(compile(source, f"<decoder {message.name}>", "exec"), namespace)   # noqa: S102 - our own source
+    return namespace["make"](**constants)
+
+
 def _direct_decoder(message, names: Iterable[str]) -> Callable[[bytes], dict[str, float]]:
-    """`message.decode(data, decode_choices=False)` restricted to the signals `names`, for a payload of exactly
-    the message's length: cantools' own `decode_data` with formats built once (what `Message.decode`
-    does for a plain message after three wrapper calls, about 1 µs of the 4 µs). A multiplexed or
-    container message keeps the full `Message.decode` (its layout depends on the payload)."""
+    """`message.decode(data, decode_choices=False)` restricted to the signals `names`, for a payload of
+    exactly the message's length: `_compiled_decoder` where it applies, else cantools' `decode_data`
+    with formats built once (what `Message.decode` does for a plain message after three wrapper
+    calls); a multiplexed or container message keeps the full `Message.decode` (its layout depends
+    on the payload)."""
+    names = tuple(names)
+    compiled = _compiled_decoder(message, names)
+    if compiled is not None:
+        return compiled
     if message.is_multiplexed() or message.is_container:
         return partial(message.decode, decode_choices=False)
     wanted = set(names)
@@ -105,6 +189,37 @@ def _direct_decoder(message, names: Iterable[str]) -> Callable[[bytes], dict[str
         return decode_data(data, length, signals, formats, False, True, False, True)  # type: ignore[return-value]
 
     return decode
+
+
+def _role_decoder(message, entries: tuple[tuple[str, str, float], ...]) -> Callable[[bytes], dict[str, float]] | None:
+    """{role: float(DBC value) × SI factor} of a report frame in one step (`_compiled_decoder`), or
+    None when the message needs cantools' generic decode. Several roles on one signal: the generic
+    path too (one key per signal here)."""
+    keys = {signal: (role, factor) for role, signal, factor in entries}
+    if len(keys) != len(entries):
+        return None
+    return _compiled_decoder(message, keys, keys)
+
+
+def _signal_encoder(signal, length: int) -> Callable[[float], int]:
+    """cantools' `encode_data({name: value}, [signal], formats, scaling=True)` for one signal of a
+    `length`-byte frame: for a float, the signal's own `numeric_scaled_to_raw` and its own bit format
+    (of the other byte order nothing: it packs to 0), without the per-call dict and signal loop;
+    any other value type goes through `encode_data` itself. Equal to it (tests/test_codec.py)."""
+    signals = [signal]
+    formats = create_encode_decode_formats(signals, length)
+    name = signal.name
+    to_raw = signal.conversion.numeric_scaled_to_raw
+    little = signal.byte_order == "little_endian"
+    pack = formats.little_endian.pack if little else formats.big_endian.pack
+    order: Literal["little", "big"] = "little" if little else "big"
+
+    def encode(value: float) -> int:
+        if type(value) is not float:
+            return encode_data({name: value}, signals, formats, True)
+        return int.from_bytes(pack({name: to_raw(value)}), order)
+
+    return encode
 
 
 def _signal_range(signal, declared: bool = True) -> _Range:
@@ -176,8 +291,7 @@ class RoleCodec:
         # the copied signals' bits. Bit-identical to a full re-encode (tests/test_codec.py), at about
         # a third of the cost; any layout difference falls back to the full cantools encode.
         u_signal = self._out_message.get_signal_by_name(self._out_signal)
-        self._u_signals = [u_signal]
-        self._u_formats = create_encode_decode_formats(self._u_signals, self._out_length)
+        self._encode_u = _signal_encoder(u_signal, self._out_length)
         copied = [s for s in self._out_message.signals if s.name != self._out_signal]
         self._copy_mask = ~create_encode_decode_formats(copied, self._out_length).padding_mask \
             & ((1 << (8 * self._out_length)) - 1) if copied else 0
@@ -197,10 +311,12 @@ class RoleCodec:
         self._reports = {fid: (messages[fid], tuple(entries), messages[fid].length)
                          for fid, entries in reports.items()}
         # Per report frame, cantools' decode of only the signals that carry a role (the others are
-        # never read): the same bits through the same conversions, without scaling the rest.
+        # never read): the same bits through the same conversions, without scaling the rest, straight
+        # to {role: SI value}.
         self._report_decoders = {
             fid: _direct_decoder(messages[fid], {signal for _, signal, _ in entries})
             for fid, entries in reports.items()}
+        self._report_roles = {fid: _role_decoder(messages[fid], tuple(entries)) for fid, entries in reports.items()}
         self._report_needed = {fid: used_length(message) for fid, message in messages.items()}
         # Roles (e.g. desired_yaw_rate) that the planner sends inside its command frame.
         self._command_roles: tuple[tuple[str, str, float], ...] = tuple(
@@ -223,7 +339,10 @@ class RoleCodec:
                 raise FrameError("dlc", frame_id, f"{message.name} has {len(payload)} bytes, its signals use "
                                                   f"{self._report_needed[frame_id]}")
             payload = fitted
+        fast = self._report_roles[frame_id]
         try:
+            if fast is not None:
+                return fast(payload)
             values = self._report_decoders[frame_id](payload)
         except Exception as exc:  # cantools raises DecodeError and bitstruct errors
             raise FrameError("decode", frame_id, f"{message.name}: {exc}") from None
@@ -271,8 +390,7 @@ class RoleCodec:
                                  f"{self._out_message.name}.{name} = {value!r} is outside "
                                  f"[{low:g}, {high:g}]")
         if splice:
-            raw_u = encode_data({self._out_signal: u / self._out_factor}, self._u_signals,
-                                self._u_formats, True)
+            raw_u = self._encode_u(u / self._out_factor)
             merged = (int.from_bytes(command.data, "big") & self._copy_mask) | raw_u
             return merged.to_bytes(self._out_length, "big")
         return self._encode_full(u, cast("dict[str, float]", out))   # a fresh dict on this path

@@ -346,3 +346,89 @@ def codec_factor(db, role: str) -> float:
 def test_property_command_decode_equals_full_cantools_decode(codec, db, payload):
     assert dict(codec.decode_command(payload).signals) == db.get_message_by_name("SteeringCmd").decode(
         payload, decode_choices=False)
+
+
+# The compiled decoders and the single-signal encoder against cantools on layouts the project DBC
+# does not have: big-endian, offsets, integer scales, choices, IEEE floats, mixed byte orders (which
+# keep cantools' generic decode_data).
+_LAYOUTS_DBC = '''VERSION ""
+BS_:
+BU_: A
+BO_ 512 Big: 8 A
+ SG_ B_ANGLE : 7|16@0- (0.1,-12.5) [-3000|3000] "deg" A
+ SG_ B_MODE : 23|4@0+ (1,0) [0|15] "" A
+ SG_ B_COUNT : 19|12@0+ (3,7) [0|20000] "" A
+ SG_ B_GEAR : 39|3@0+ (1,0) [0|7] "" A
+ SG_ B_LEVEL : 47|8@0- (2,1) [-255|257] "" A
+BO_ 513 Floats: 8 A
+ SG_ F_X : 0|32@1- (1,0) [0|0] "" A
+ SG_ F_Y : 32|32@1- (0.5,1) [0|0] "" A
+BO_ 514 Mixed: 8 A
+ SG_ M_LE : 0|16@1- (0.01,0) [-327.68|327.67] "" A
+ SG_ M_BE : 39|16@0- (0.01,0) [-327.68|327.67] "" A
+BO_ 515 Little: 6 A
+ SG_ L_A : 0|13@1- (0.25,3) [-1024|1024] "" A
+ SG_ L_B : 13|11@1+ (5,-2) [0|10235] "" A
+ SG_ L_C : 24|24@1- (0.001,0) [-8388.608|8388.607] "" A
+VAL_ 512 B_GEAR 0 "P" 1 "R" 2 "N" 3 "D" ;
+SIG_VALTYPE_ 513 F_X : 1;
+SIG_VALTYPE_ 513 F_Y : 1;
+'''
+
+
+@pytest.fixture(scope="module")
+def layouts():
+    return cantools.database.load_string(_LAYOUTS_DBC, database_format="dbc", strict=False)
+
+
+def _exact(values: dict) -> list[tuple[str, str, str]]:
+    """A dict as (key, type, repr) in order: equal only for the same floats (sign of zero, NaN)."""
+    return [(k, type(v).__name__, repr(v)) for k, v in values.items()]
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8), message=st.sampled_from(["Big", "Floats", "Mixed", "Little"]),
+       subset=st.integers(1, 31))
+def test_property_compiled_decoder_equals_cantools(layouts, payload, message, subset):
+    from dbw_gateway.codec import _compiled_decoder, _direct_decoder
+    msg = layouts.get_message_by_name(message)
+    payload = payload[:msg.length]
+    names = [s.name for k, s in enumerate(msg.signals) if subset >> (k % 5) & 1] or [msg.signals[0].name]
+    full = msg.decode(payload, decode_choices=False)
+    expected = {s.name: full[s.name] for s in msg.signals if s.name in names}
+    assert _exact(_direct_decoder(msg, names)(payload)) == _exact(expected)
+    mixed = len({s.byte_order for s in msg.signals if s.name in names}) > 1
+    assert (_compiled_decoder(msg, names) is None) == mixed
+    keys = {name: (f"role_{name}", 0.5 + k) for k, name in enumerate(reversed(names))}
+    roles = _compiled_decoder(msg, keys, keys)
+    if roles is not None:
+        assert _exact(roles(payload)) == _exact({role: float(expected[name]) * factor
+                                                 for name, (role, factor) in keys.items()})
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=st.one_of(st.floats(-3000.0, 3000.0), st.integers(-3000, 3000)),
+       signal=st.sampled_from([("Big", "B_ANGLE"), ("Big", "B_LEVEL"), ("Little", "L_A"), ("Little", "L_B"),
+                               ("Floats", "F_Y"), ("Mixed", "M_BE")]))
+def test_property_signal_encoder_equals_cantools_encode_data(layouts, value, signal):
+    from cantools.database.utils import create_encode_decode_formats, encode_data
+
+    from dbw_gateway.codec import _signal_encoder
+    msg = layouts.get_message_by_name(signal[0])
+    sig = msg.get_signal_by_name(signal[1])
+    formats = create_encode_decode_formats([sig], msg.length)
+    try:
+        expected = encode_data({sig.name: value}, [sig], formats, True)
+    except Exception as exc:          # a value the bits cannot hold: the same error from both
+        with pytest.raises(type(exc)):
+            _signal_encoder(sig, msg.length)(value)
+        return
+    assert _signal_encoder(sig, msg.length)(value) == expected
+
+
+def test_the_project_dbc_decodes_on_the_compiled_path(codec):
+    """Every report frame and the command take the compiled decoders (the fast path is what runs)."""
+    from dbw_gateway.codec import _direct_decoder
+    assert all(decoder is not None for decoder in codec._report_roles.values())
+    assert codec._decode_in.__name__ == "decode" and "decoder" in codec._decode_in.__code__.co_filename
+    assert _direct_decoder.__name__ == "_direct_decoder"
