@@ -2,10 +2,16 @@
 
 Why: `calibrate` estimates in the simulator how the new model does in closed loop, on a plant whose
 steering actuator behaves like the logged one. The model fitted is the simulator ECU's signal path
-without its small non-linearities: θ̂ = lag_tc(u(t − d)), the command u as the ECU received it
-(command_out when logged, else command_in), θ the measured steering-wheel angle, on the 0.01 s grid.
+without its small non-linearities: θ̂ = rate_limit(lag_tc(u(t − d))), the command u as the ECU received
+it (command_out when logged, else command_in), θ the measured steering-wheel angle, on the 0.01 s grid.
 (d, tc) minimise RMSE(θ − θ̂) over every valid run, on a grid (d in steps of the table period,
 tc from 0 to `LAG_GRID_S[-1]`).
+
+Why the rate limit is in the model: the simulator that the closed-loop estimate drives limits the
+actuator's rate (the ECU default, 500 deg/s), and a log where the car weaves hits it. A pure lag fitted
+to a rate-limited weave takes the limit's phase loss for lag: on issue 11's test plant (0.30 s, 0.05 s;
+three 25 s drives, one weaving to 5.6 rad at 1 Hz) the lag-only fit gave 0.12 s (that drive alone
+0.18 s, RMSE 0.26 rad), the rate-limited fit 0.05 s (RMSE 0.16 → 0.058 rad).
 
 The fitted d is the dead time seen in the log, which includes the age of the reports at sampling
 (latest-value alignment: on average half a report period) — so half the measured-angle report period
@@ -19,11 +25,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import UserError
+from ..sim.params import EcuParams
 from .table import AlignedTable, valid_runs
 
 MAX_DELAY_S = 0.6                       # longer dead times are outside what the compensator targets
 LAG_GRID_S = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18, 0.25)   # first-order time constants
 MIN_RUN_S = 1.0                         # a run shorter than this carries too little of the response
+RATE_LIMIT_RAD_S = EcuParams().rate_max_rad_s   # the simulator ECU's default rate limit (SVEL = 0)
 
 
 @dataclass(frozen=True)
@@ -42,12 +50,15 @@ class ActuatorFit:
         return asdict(self)
 
 
-def _lag(u: np.ndarray, alpha: float, start: float) -> np.ndarray:
-    from scipy.signal import lfilter
-
-    if alpha >= 1.0:
-        return u.copy()
-    out, _ = lfilter([alpha], [1.0, alpha - 1.0], u, zi=[start * (1.0 - alpha)])
+def _lag(u: np.ndarray, alpha: float, start: float, max_step: float) -> np.ndarray:
+    """The simulator ECU's motor: a first-order lag (gain `alpha` per step) whose step is limited to
+    `max_step` (rate limit × period), as gateway.sim.ecu applies it."""
+    out = np.empty(u.size)
+    motor = start
+    for k, target in enumerate(u.tolist()):
+        step = alpha * (target - motor)
+        motor += max(-max_step, min(max_step, step))
+        out[k] = motor
     return out
 
 
@@ -73,7 +84,7 @@ def fit_actuator(table: AlignedTable, report_period_s: float) -> ActuatorFit:
         count += target.size
         for i, tc in enumerate(LAG_GRID_S):
             alpha = 1.0 if tc <= 0 else 1.0 - np.exp(-period / tc)
-            lagged = _lag(u, alpha, float(theta[0]))
+            lagged = _lag(u, alpha, float(theta[0]), RATE_LIMIT_RAD_S * period)
             for j, shift in enumerate(shifts):
                 predicted = lagged[max_shift - shift:lagged.size - shift]
                 sse[i, j] += float(np.sum((target - predicted) ** 2))
