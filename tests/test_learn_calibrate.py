@@ -1,8 +1,9 @@
 """`dbw-gateway calibrate` end to end on a plant the shipped model was not trained on.
 
 The plant: the simulator's MKZ with a steering ECU of 0.30 s transport delay and a 0.05 s lag (the
-shipped model was trained on 0.20 s and 0.01 s). Short rich-excitation drives through the real
-gateway loop in pass-through, logged to .blf, are calibrated with two starts; the best calibrated
+shipped model was trained on 0.20 s and 0.01 s). Three 80 s rich-excitation drives (the shortest
+we found for which a calibrated TDNN stays on the road here: with 3 x 25-50 s every candidate left it)
+through the real gateway loop in pass-through, logged to .blf, are calibrated with two starts; the best calibrated
 candidate must beat the shipped model on this car's held-out windows, its config must pass `dbw-gateway check`,
 the fitted actuator must be near the plant's, and the closed-loop estimate must have driven every
 gateway on tuning seeds, and what is shipped must be the candidate that estimate drove best.
@@ -22,6 +23,8 @@ from dbw_gateway.learn.actuator_fit import ActuatorFit
 from dbw_gateway.learn.calibrate import (
     CRITERION_CE,
     CRITERION_CLOSED_LOOP,
+    CRITERION_INPUT_MODEL,
+    _keep_input_model,
     calibrate,
     candidate_name,
     choose_candidate,
@@ -35,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "gateway.yaml"
 PLANT_DELAY_S = 0.30
 PLANT_LAG_S = 0.05
-DRIVE_S = 25.0
+DRIVE_S = 80.0
 
 
 def _drive(path: Path, noise_seed: int, scenario: str = "rich", delay_s: float = PLANT_DELAY_S,
@@ -199,10 +202,6 @@ def test_cli_exit_2_and_one_line_for_a_missing_signal(logs, tmp_path):
     assert len(lines) == 1 and "torque" in lines[0] and "Traceback" not in result.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 11): on this plant the original leaves the road; the actuator "
-                   "fitted to three 25 s logs has a 0.12 s lag (true 0.05 s), on it every gateway leaves the road, "
-                   "and the model calibrate ships leaves it on the true plant (7-10 m) where the shipped one "
-                   "stays within 0.38-0.48 m (tuning seeds 101-103)")
 def test_the_calibrated_gateway_beats_the_shipped_one_on_this_car(calibrated):
     """Issue 11's test: on the test plant itself (its true 0.30 s delay and 0.05 s lag, not the fitted
     actuator), DLC at the rule's k, full correction, on tuning seed 102 (the choice saw only 101): the
@@ -219,3 +218,42 @@ def test_the_calibrated_gateway_beats_the_shipped_one_on_this_car(calibrated):
     assert scores["calibrated"].completed and scores["shipped"].completed
     assert scores["calibrated"].cost < scores["shipped"].cost
     assert scores["calibrated"].mean_max_abs_lateral_error_m < scores["shipped"].mean_max_abs_lateral_error_m
+
+
+def test_the_input_model_is_kept_when_no_candidate_stays_on_the_road():
+    """CE would ship a candidate that left the road on the fitted plant; the input model stayed on it."""
+    rows = [{"predictor": "tdnn", "feature_set": "default", "ce": 0.88, "candidate": True},
+            {"predictor": "linear", "feature_set": "default", "ce": 0.95, "candidate": True},
+            {"predictor": "input config's model", "feature_set": "—", "ce": 0.5, "candidate": False,
+             "variant": "input model"}]
+
+    def run(variant, max_e):
+        return {"variant": variant, "seed": 101, "max_abs_lateral_error_m": max_e, "rms_lateral_error_m": 0.0,
+                "rms_sw_rate_rad_s": 1.0, "completed": True}
+
+    off_road = score_variants([run("original", 20.0), run(candidate_name(rows[0]), 9.0),
+                               run(candidate_name(rows[1]), 12.0), run("input model", 0.5)])
+    best, criterion = choose_candidate(rows, off_road)
+    assert _keep_input_model(rows, off_road, criterion, Path("shipped.onnx")) is rows[2]
+    assert _keep_input_model(rows, off_road, criterion, None) is None
+    on_road = score_variants([run("original", 20.0), run(candidate_name(rows[0]), 0.4), run("input model", 0.5)])
+    best, criterion = choose_candidate(rows, on_road)
+    assert criterion == CRITERION_CLOSED_LOOP and _keep_input_model(rows, on_road, criterion, Path("x")) is None
+    both_off = score_variants([run("original", 20.0), run(candidate_name(rows[0]), 9.0), run("input model", 3.0)])
+    best, criterion = choose_candidate(rows, both_off)
+    assert _keep_input_model(rows, both_off, criterion, Path("x")) is None
+
+
+@pytest.mark.slow
+def test_too_short_logs_keep_the_input_model_and_say_how_much_more(tmp_path):
+    """Issue 11's first plant: three 25 s drives. Every calibrated candidate leaves the fitted plant's road;
+    calibrate keeps the input model and says, in one line, how much more driving to record."""
+    from dbw_gateway.config import load_config
+
+    drives = [_drive(tmp_path / f"rich_{k}.blf", k, duration_s=25.0, seed=20 + k) for k in range(1, 4)]
+    result = calibrate(drives, CONFIG, tmp_path / "out", starts=2, progress=False, sim_check=True,
+                       sim_seeds=(101,))
+    assert result.criterion == CRITERION_INPUT_MODEL
+    assert result.model_path.read_bytes() == Path(load_config(CONFIG).model.path).read_bytes()
+    assert len(result.warning.splitlines()) == 1
+    assert "kept the input config's model" in result.warning and "s more driving" in result.warning

@@ -32,6 +32,9 @@ MAX_DELAY_S = 0.6                       # longer dead times are outside what the
 LAG_GRID_S = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18, 0.25)   # first-order time constants
 MIN_RUN_S = 1.0                         # a run shorter than this carries too little of the response
 RATE_LIMIT_RAD_S = EcuParams().rate_max_rad_s   # the simulator ECU's default rate limit (SVEL = 0)
+RATE_LIMITED_SHARE = 0.7                # |dθ/dt| at this share of the rate limit: the limit shapes θ
+RATE_LIMITED_MARGIN_S = 0.5             # rows this close to a rate-limited one are left out too
+RATE_SMOOTHING_S = 0.04                 # two report periods: the 50 Hz angle steps on the fine grid
 
 
 @dataclass(frozen=True)
@@ -94,3 +97,45 @@ def fit_actuator(table: AlignedTable, report_period_s: float) -> ActuatorFit:
     return ActuatorFit(delay_s=max(dead_time - age, period), lag_s=float(LAG_GRID_S[i]), dead_time_s=dead_time,
                        sampling_age_s=age, rmse_rad=float(np.sqrt(sse[i, j] / count)),
                        rmse_unmodelled_rad=float(np.sqrt(unmodelled / count)), samples=count)
+
+
+def rate_limited(fine: AlignedTable, rate_limit_rad_s: float = RATE_LIMIT_RAD_S) -> np.ndarray:
+    """Rows of the fine table within `RATE_LIMITED_MARGIN_S` of the wheel turning at
+    `RATE_LIMITED_SHARE` of the actuator's rate limit or faster (same log only).
+
+    Why: there θ follows the rate limit, not the delay and lag of the linear actuator, and the
+    compensator cannot speed the wheel up past the limit. On issue 11's test plant (0.30 s delay,
+    0.05 s lag; 0.36 s with the lag and the ECU's one-step line) the pass-through car weaves into the
+    limit, and with those rows Fig. 7's τ is 0.42 s (3 x 25 s) or 0.60 s, the search's edge (3 x 80 s);
+    without them 0.36 s on both (9 % and 37 % of the rows)."""
+    period = fine.period_s
+    theta = np.asarray(fine["measured_angle"], dtype=float)
+    segment = np.asarray(fine["segment"])
+    width = max(1, int(round(RATE_SMOOTHING_S / period)))
+    margin = int(round(RATE_LIMITED_MARGIN_S / period))
+    masked = np.zeros(theta.size, dtype=bool)
+    for value in np.unique(segment):
+        rows = np.flatnonzero(segment == value)
+        if rows.size < 2:
+            continue
+        rate = np.convolve(np.abs(np.gradient(theta[rows], period)), np.ones(width) / width, mode="same")
+        fast = (rate >= RATE_LIMITED_SHARE * rate_limit_rad_s).astype(float)
+        masked[rows] = np.convolve(fast, np.ones(2 * margin + 1), mode="same") > 0.5
+    return masked
+
+
+def drop_rows(table: AlignedTable, fine: AlignedTable, masked: np.ndarray) -> float:
+    """Mark `table`'s rows invalid where the nearest-in-time row of `fine` (same log) is `masked`;
+    returns the share of `table`'s valid rows dropped."""
+    t_fine, seg_fine = np.asarray(fine["t"], dtype=float), np.asarray(fine["segment"])
+    t, segment = np.asarray(table["t"], dtype=float), np.asarray(table["segment"])
+    valid = np.asarray(table["valid"], dtype=bool).copy()
+    before = int(valid.sum())
+    for value in np.unique(segment):
+        rows, source = np.flatnonzero(segment == value), np.flatnonzero(seg_fine == value)
+        if rows.size == 0 or source.size == 0:
+            continue
+        nearest = np.clip(np.searchsorted(t_fine[source], t[rows]), 0, source.size - 1)
+        valid[rows] &= ~masked[source[nearest]]
+    table.columns["valid"] = valid
+    return 1.0 - float(valid.sum()) / before if before else 0.0

@@ -4,7 +4,8 @@ From drives of the target car (any python-can log format; the gateway's own shad
 included) this runs the paper's offline method end to end and writes what the car needs:
 
 1. decode and align the logs (T = the config's compensator period; a 0.01 s grid for the delay);
-   refuse, in one line, logs that are too short, steer too little, or lack a signal;
+   leave out the stretches where the wheel turned at the actuator's rate limit (a weaving car's: there
+   θ shows the limit, not the delay, and Fig. 7's τ grows with them, 0.36 → 0.42-0.60 s); refuse, in one line, logs that are too short, steer too little, or lack a signal;
 2. identify τ (Fig. 7's RMSE minimum, rounded to whole T) and check it against the cross-correlation;
 3. Table I (PCA): its selection gives a second feature set beside the gateway's default one;
 4. train the TDNN ensemble and the linear least-squares model on each feature set; score them on the
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import math
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +51,9 @@ FINE_PERIOD_S = 0.01                     # Fig. 7's grid: the 0.02 s shift steps
 FIG7_MAX_SHIFT_S = 0.60                  # the paper's 0.40 s is too short for a slow car: delay + lag of
                                          # 0.30 + 0.05 s puts the minimum at the paper's edge
 MIN_VALID_S = 60.0                       # aligned, fresh data: 70 % of it trains (≈ 840 windows at 0.05 s)
+LEARNED_VALID_S = 200.0                  # aligned data a learned candidate needed to stay on the road in the
+                                         # closed-loop estimate on issue 11's test plant (221 s: yes; 88-136 s:
+                                         # every candidate left the road)
 MIN_COMMAND_STD_RAD = math.radians(10.0)  # spread of the planner's command: below it the drives are
                                          # straight-line (the shipped training straights: 4.6°, curvy 84–120°)
 MIN_DELAY_CONFIDENCE = 0.9               # cross-correlation peak: below it u and θ do not share a delay
@@ -69,6 +74,7 @@ class CalibrationResult:
     criterion: str = ""
     table: list[dict] = field(default_factory=list)
     report: dict = field(default_factory=dict)
+    warning: str = ""
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -100,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"tau {result.tau_s:.2f} s; chosen {result.chosen} on the {chosen['feature_set']} features by "
           f"{result.criterion} (held-out CC {chosen['cc']:.3f}, CE {chosen['ce']:.3f}{loop})")
     print(f"wrote {result.model_path}, {result.config_path}, {result.report_path}")
+    if result.warning:
+        print(f"warning: {result.warning}", file=sys.stderr)
     return 0
 
 
@@ -205,6 +213,7 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
     decoded, dropped = decode_logs([Path(p) for p in logs], config, progress)
     table = build_table(decoded, period_s=period)
     fine = build_table(decoded, period_s=FINE_PERIOD_S)
+    rate_limited_share = _drop_rate_limited(table, fine)
     timings["decode_s"] = time.perf_counter() - begin
 
     delay = delay_report(fine, max_shift_s=FIG7_MAX_SHIFT_S)
@@ -296,27 +305,37 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
                 row["closed_loop"] = score.to_dict()
         timings["sim_check_s"] = time.perf_counter() - begin - sum(timings.values())
     best, criterion = choose_candidate(rows, scores)
+    valid_s = float(np.sum(table["valid"])) * period
+    kept = _keep_input_model(rows, scores, criterion, input_model)
+    warning = ""
+    if kept is not None and input_model is not None:
+        best, criterion, source, export_record = kept, CRITERION_INPUT_MODEL, input_model, {"kept": str(input_model)}
+        warning = (f"no calibrated candidate stayed on the road in the closed-loop estimate: kept the input "
+                   f"config's model ({input_model.name}); the logs hold {valid_s:.0f} s of aligned data, record "
+                   f"about {max(LEARNED_VALID_S - valid_s, 0.0):.0f} s more driving and calibrate again")
+    else:
+        source, export_record = candidate_files[candidate_name(best)], exports[candidate_name(best)]
     best["chosen"] = True
     chosen = best["predictor"]
     model_path = out_dir / "model.onnx"
-    shutil.copyfile(candidate_files[candidate_name(best)], model_path)
-    export_record = exports[candidate_name(best)]
+    shutil.copyfile(source, model_path)
     written_config = write_config(config_path, out_dir / "gateway.yaml", model_path)
     timings["total_s"] = time.perf_counter() - begin
     summary = {"logs": [str(p) for p in logs], "config": str(config_path), "period_s": period,
                "tau_identified_s": tau_identified, "tau_s": tau_steps * period, "delay": delay,
                "pca": {"unscaled": pca_unscaled.to_dict(), "standardised": pca_standardised.to_dict()},
                "feature_sets": {k: list(v) for k, v in feature_sets.items()}, "candidates": rows,
-               "chosen": chosen, "chosen_features": list(feature_sets[best["feature_set"]]),
+               "chosen": chosen, "chosen_features": list(best["features"]),
                "chosen_feature_set": best["feature_set"], "criterion": criterion, "sim_seeds": list(seeds),
                "closed_loop_scores": {k: v.to_dict() for k, v in scores.items()},
                "export": export_record, "train": runs["default"].report, "actuator_fit": fit.to_dict(),
                "closed_loop": closed_loop, "dropped_roles": dropped, "timings": timings,
-               "shipped": shipped, "starts": starts, "valid_s": float(np.sum(table["valid"])) * period}
+               "shipped": shipped, "starts": starts, "valid_s": valid_s,
+               "rate_limited_share": rate_limited_share, "warning": warning}
     report_path = write_report(out_dir, summary, pca_unscaled, pca_standardised)
     return CalibrationResult(model_path=model_path, config_path=written_config, report_path=report_path,
                              tau_s=tau_steps * period, chosen=chosen, criterion=criterion, table=rows,
-                             report=summary)
+                             report=summary, warning=warning)
 
 
 def candidate_name(row: dict) -> str:
@@ -326,6 +345,7 @@ def candidate_name(row: dict) -> str:
 
 CRITERION_CLOSED_LOOP = "closed loop"
 CRITERION_CE = "held-out CE"
+CRITERION_INPUT_MODEL = "input model kept"
 
 
 def choose_candidate(rows: list[dict], scores: dict) -> tuple[dict, str]:
@@ -345,6 +365,23 @@ def choose_candidate(rows: list[dict], scores: dict) -> tuple[dict, str]:
     return max(candidates, key=lambda r: r["ce"]), CRITERION_CE
 
 
+def _keep_input_model(rows: list[dict], scores: dict, criterion: str, input_model: Path | None) -> dict | None:
+    """The input model's row when the closed-loop estimate found no calibrated candidate eligible but
+    the input model eligible: CE would ship a model that left the road on the fitted plant (issue 11:
+    with 88-136 s of aligned data every candidate did, the linear one CE picks by 6-26 m), where the
+    input model stayed on it. None otherwise (the choice stands)."""
+    score = scores.get("input model")
+    if criterion == CRITERION_CLOSED_LOOP or input_model is None or score is None or not score.eligible:
+        return None
+    row = next((r for r in rows if r.get("variant") == "input model"), None)
+    if row is None:
+        row = {"predictor": f"input config's model ({input_model.name})", "feature_set": "—", "features": [],
+               "cc": math.nan, "ce": math.nan, "rmse": math.nan, "candidate": False, "variant": "input model",
+               "closed_loop": score.to_dict()}
+        rows.append(row)
+    return row
+
+
 def _input_model(config_path: Path) -> Path | None:
     """The input config's model file, when it names one that passes the gateway's checks (the baseline
     the calibrated model is compared with); None otherwise."""
@@ -355,6 +392,17 @@ def _input_model(config_path: Path) -> Path | None:
     except UserError:
         return None
     return None if model is None else Path(model.path)
+
+
+def _drop_rate_limited(table, fine) -> float:
+    """Leave out of τ, training and the actuator fit the rows where the wheel turned at the actuator's
+    rate limit (actuator_fit.rate_limited: there θ shows the limit, not the delay); the share of the
+    fine table's valid rows dropped."""
+    from .actuator_fit import drop_rows, rate_limited
+
+    masked = rate_limited(fine)
+    drop_rows(table, fine, masked)
+    return drop_rows(fine, fine, masked)
 
 
 def _report_period(decoded) -> float:

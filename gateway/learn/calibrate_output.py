@@ -10,6 +10,7 @@ from pathlib import Path
 import yaml
 
 from ..errors import UserError
+from .actuator_fit import RATE_LIMITED_MARGIN_S
 
 SHADOW = "shadow"
 
@@ -79,11 +80,23 @@ def _criterion_line(summary: dict) -> str:
     if criterion == "closed loop":
         return (f"Chosen: {what}, by the **closed-loop estimate** (the smallest cost on the fitted plant among "
                 f"the eligible candidates; held-out CE only reported).")
+    if criterion == "input model kept":
+        return f"Chosen: {what}, **the input config's model kept**: {summary.get('warning', '')}."
     if summary["closed_loop"] is None:
         return f"Chosen: {what}, by **held-out CE** (the closed-loop estimate was skipped, `--no-sim-check`)."
     return (f"Chosen: {what}, by **held-out CE**: no candidate was eligible in the closed-loop estimate (each "
             f"either failed or left the road (max |e| > 2 m) on a seed, or steered more than 10 % harder than "
             f"pass-through).")
+
+
+def _model_line(summary: dict) -> str:
+    """What model.onnx is: the exported candidate (with its export check) or the input model, copied."""
+    export = summary["export"]
+    if "kept" in export:
+        return f"* `model.onnx`: a copy of the input config's model `{export['kept']}` (no candidate was eligible)."
+    return (f"* `model.onnx`: {summary['chosen']} on {', '.join(summary['chosen_features'])}, "
+            f"{export['bytes']} bytes, onnxruntime vs training library max |Δ| "
+            f"{export['max_abs_diff_vs_training_library']:.2g} rad on {export['check_samples']} windows.")
 
 
 def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -> Path:
@@ -112,6 +125,9 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
               f"{fit['dead_time_s']:.2f} s − report sampling age {fit['sampling_age_s']:.3f} s = delay "
               f"**{fit['delay_s']:.3f} s**, lag **{fit['lag_s']:.3f} s**; RMSE(θ − θ̂) {fit['rmse_rad']:.4f} rad "
               f"against {fit['rmse_unmodelled_rad']:.4f} rad unmodelled.", "",
+              f"Rows left out where the wheel turned at the actuator's rate limit (within "
+              f"{RATE_LIMITED_MARGIN_S:g} s): {100 * summary.get('rate_limited_share', 0.0):.1f} % of the "
+              f"aligned data (there θ shows the limit, not the delay).", "",
               "## Table I: PCA of the candidate features", "", "![Table I](table1_pca.png)", "",
               markdown_table(pca_unscaled, pca_standardised).rstrip(), "",
               "Feature sets trained: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in summary["feature_sets"].items())
@@ -153,10 +169,7 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
             lines.append(f"| {row['variant']} | {row['seed']} | {_f(row['max_abs_lateral_error_m'])} | "
                          f"{_f(row['rms_lateral_error_m'])} | {_f(row['rms_sw_rate_rad_s'])} | {row['completed']} |")
         lines.append("")
-    export = summary["export"]
-    lines += ["## Written", "", f"* `model.onnx`: {summary['chosen']} on {', '.join(summary['chosen_features'])}, "
-              f"{export['bytes']} bytes, onnxruntime vs training library max |Δ| "
-              f"{export['max_abs_diff_vs_training_library']:.2g} rad on {export['check_samples']} windows.",
+    lines += ["## Written", "", _model_line(summary),
               "* `gateway.yaml`: the input config, this model pinned by sha256, compensator in shadow (or off where "
               "this version has no shadow mode). Check it with `dbw-gateway check gateway.yaml`.", "",
               "Timings [s]: " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in summary["timings"].items()) + "."]
