@@ -24,7 +24,8 @@ share s of the delay's effect minimises the error at s = R, so g* = R. At g > 0 
 own displacement says whether more or less of it would help: the error without it is y_f − y_c, and
 the best multiple of it is 1 − Σ y_f·y_c / Σ y_c², so g* = g·(1 − Σ y_f·y_c / Σ y_c²). Both are
 pooled over windows weighted by their excitation (Σ y²). g rises towards g* by at most `step` per
-window ("slowly") and falls to g* at once ("fast"). On the simulator's DLC the estimate reproduces
+window ("slowly"); it falls to g* at once ("fast") when g* < g/2, where the correction adds more
+error than it removes, and by at most `FALL_STEP` a window while g/2 ≤ g* < g, where it still helps. On the simulator's DLC the estimate reproduces
 the measured optimum: R ≈ 1.0 for the lightly damped planner (k = 0.3 s), ≈ 0.65 at k = 0.45 s
 and ≤ 0 at k = 0.6 s, where compensation makes corner cutting worse (docs/adaptation.md).
 
@@ -111,6 +112,15 @@ G_MIN = 0.05                   # below this g is 0 (a 5 % share corrects nothing
 # max error 2–5 % worse on the tuning seeds) and a wrong sign is likelier than a right one.
 G_START = 0.3
 G_STOP = 0.15
+# With the lateral error, g above the pooled g*: the error at g is J(g) = J(0) + S·(g² − 2·g·g*)
+# (S = Σ y_c² of the full correction), so the correction still removes more error than it adds while
+# g* > g/2. Below that g falls to g* at once; above it g comes down by at most FALL_STEP a window.
+# Why not at once: at g = 1 on the paper's plant (warm-up road, tuning seeds 101-103, MKZ and Escort)
+# the pooled g* dips to 0.72-0.92 in single windows and is back above 1 in the next one, so falling
+# to the dip took up to a quarter of a correction that helps; and the loss of being above a true g*
+# in (g/2, g), (g − g*)²·S, is small against what the correction still gives, (2·g·g* − g²)·S.
+HARM_SHARE = 0.5
+FALL_STEP = 0.125
 RETRY_WINDOWS = 8              # without lateral error, after harm: windows before trying again
 # Cuts of a live correction by the model's own per-cycle checks (the core's reasons of that name): more
 # than CUT_MAX_PER_MIN a minute of eligible driving (pooled over the drive, at least CUT_MIN_COUNT of
@@ -370,9 +380,12 @@ class GainAdaptation:
         if g_star > g:
             new = min(g_star, g + self.settings.step, 1.0)
             why = "lateral: the correction explains the error, g up"
-        else:
+        elif g_star < HARM_SHARE * g:
             new = max(g_star, 0.0)
-            why = "lateral: the correction adds to the error, g down" if new < g else "lateral: hold"
+            why = "lateral: the correction adds more error than it removes, g down at once"
+        else:
+            new = max(g_star, g - FALL_STEP)
+            why = "lateral: less of the correction would do better, g down"
         self.gain = 0.0 if new < G_STOP else new
         self.reason = why if self.gain != g else "lateral: hold"
 

@@ -16,7 +16,9 @@ import pytest
 from dbw_gateway.adaptation import (
     CALM,
     CUT_MAX_PER_MIN,
+    FALL_STEP,
     G_MIN,
+    HARM_SHARE,
     INTERMITTENT,
     LATERAL,
     OFF,
@@ -237,6 +239,50 @@ def test_supervisor_counts_a_model_check_after_a_live_correction_as_a_cut():
     status = sup.status()
     assert status["cuts_per_min"] == pytest.approx(66.7, rel=0.05)
     assert sup.gain == 0.0 and sup.reason.startswith(INTERMITTENT)
+
+
+def _drive_corrected(adapt: GainAdaptation, seconds: float, share_of_correction: float, *, seed: int = 3) -> None:
+    """Feed a drive at the adapter's gain g in which the correction reaches the car and the planner's
+    lateral error is `share_of_correction` × the correction's own displacement (τ = 0.2 s later).
+
+    Then Σ y_f·y_c / Σ y_c² = share, so the adapter's estimate is g* = g · (1 − share)."""
+    n = int(seconds / T)
+    u1 = 0.5 * _steering_error(n, seed)                 # the correction applied (rad)
+    lag = round(0.2 / T)
+    late = np.concatenate([np.zeros(lag), u1[:-lag]])
+    y = share_of_correction * _delay_displacement(-late)  # the correction's displacement, + sign
+    rng = np.random.default_rng(seed + 100)
+    y = y + 0.0005 * rng.standard_normal(n)
+    e = 0.2 * _steering_error(n, seed + 1)
+    for k in range(n):
+        adapt.update(k * T, 0.1 * math.sin(0.3 * k * T), float(e[k]), float(u1[k]), V, float(y[k]), True)
+
+
+def _at_full_gain() -> GainAdaptation:
+    adapt = GainAdaptation()
+    assert adapt.restore({"g": 1.0, "phase": LATERAL, "baseline": {"duration_s": 0.0, "osc_per_min": None, "u2_rate_rms": None},
+                          "pool_w": 0.0, "pool_wg": 0.0})
+    return adapt
+
+
+def test_with_the_lateral_error_a_correction_that_still_helps_comes_down_slowly():
+    # g* ≈ 0.8 at g = 1: less would be better, but the correction removes more error than it adds.
+    adapt = _at_full_gain()
+    _drive_corrected(adapt, 15.5, 0.2)
+    assert adapt.g_star == pytest.approx(0.8, abs=0.08)
+    assert adapt.gain == pytest.approx(1.0 - FALL_STEP)
+    assert "g down" in adapt.reason and "at once" not in adapt.reason
+    _drive_corrected(adapt, 15.5, 0.2, seed=5)       # and on towards g* window by window
+    assert adapt.gain == pytest.approx(1.0 - 2 * FALL_STEP, abs=0.02)
+
+
+def test_with_the_lateral_error_a_correction_that_adds_more_error_than_it_removes_falls_at_once():
+    # g* ≈ 0.3 < g/2 at g = 1: the correction now does more harm than good.
+    adapt = _at_full_gain()
+    _drive_corrected(adapt, 15.5, 0.7)
+    assert adapt.g_star == pytest.approx(0.3, abs=0.08) and adapt.g_star < HARM_SHARE
+    assert adapt.gain == pytest.approx(adapt.g_star)
+    assert "at once" in adapt.reason
 
 
 def test_guard_trip_cuts_g_at_once():
