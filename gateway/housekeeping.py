@@ -1,10 +1,11 @@
 """Off the control path: refresh the online estimates and keep the state file, once a second.
 
 Why a thread of its own: the online estimators' numpy work (a few ms per refresh) and a state-file
-save (an fsync) must never delay a command or the watchdog. The receive threads only append to the
-estimators' rings (O(1), under the loop's core lock); this thread copies the windows under the same
-lock (microseconds), computes outside it and publishes the verdict with one attribute assignment
-that the control path reads per command. In lockstep runs (no threads) the estimators refresh in
+save (an fsync) must never delay a command or the watchdog. The receive threads only queue each grid
+sample for the estimators (one list append, under the loop's core lock); this thread writes the
+queued samples into the windows and copies them under the same lock (about 40 µs for a second of
+samples at load 2.6, against 2 µs per command saved), computes outside it and publishes the verdict
+with one attribute assignment that the control path reads per command. In lockstep runs (no threads) the estimators refresh in
 line on simulated time instead (`poll`, from `GatewayLoop.poll`).
 """
 

@@ -207,6 +207,7 @@ class DelayEstimator:
         self.min_ncc = float(min_ncc)
         # rows: t, u, θ, excited, age of θ (s since its report arrived)
         self._ring = _Ring(max(self.max_lag + 3, math.ceil(window_s / period_s)), 5)
+        self._pending: list[tuple[float, float, float, float, float]] = []   # add()ed, not yet in the ring
         self._t_prev = math.nan
         self._u_prev = math.nan
         self._history: deque[float] = deque(maxlen=DELAY_HISTORY)
@@ -221,6 +222,7 @@ class DelayEstimator:
 
     def reset(self) -> None:
         """Forget the samples (the estimate stays: it describes the car, not the window)."""
+        self._pending.clear()
         self._ring.clear()
         self._t_prev = math.nan
         self._u_prev = math.nan
@@ -233,7 +235,23 @@ class DelayEstimator:
         so the lag between the command and the *sampled* angle is the actuator's delay plus that age.
         The estimate subtracts the mean age, so it is the delay to the angle's own report time, the
         one a model trained on logs (`analyze delay`, `calibrate`) calls τ.
+
+        On the control path this only queues the sample (one list append); the next `snapshot()`
+        (the housekeeping thread, under the loop's lock) writes the queue into the window in order,
+        exactly as one write per sample would have (`_write`).
         """
+        pending = self._pending
+        pending.append((t, command, measured, speed, measured_age_s))
+        if len(pending) >= self._ring.size:      # nobody snapshots (a bench, a test): bounded anyway
+            self._flush()
+
+    def _flush(self) -> None:
+        for row in self._pending:
+            self._write(*row)
+        self._pending.clear()
+
+    def _write(self, t: float, command: float, measured: float, speed: float, measured_age_s: float) -> None:
+        """One sample into the window: the command rate since the previous one decides `excited`."""
         dt = t - self._t_prev
         rate = (command - self._u_prev) / dt if dt > 0.0 else math.nan
         self._t_prev = t
@@ -245,6 +263,7 @@ class DelayEstimator:
 
     def snapshot(self) -> np.ndarray:
         """Copy of the window (rows t, u, θ, excited), for compute() off the control path."""
+        self._flush()
         return self._ring.ordered()
 
     def compute(self, rows: np.ndarray) -> DelayEstimate:
@@ -306,18 +325,31 @@ class FitMonitor:
         self.min_samples_s = float(min_samples_s)
         self.min_target_std_rad = float(min_target_std_rad)
         self._ring = _Ring(max(3, math.ceil(window_s / period_s)), 2)    # prediction, target
+        self._pending: list[tuple[float, float]] = []    # add()ed, not yet in the ring
         self.estimate = FitEstimate(math.nan, math.nan, 0.0, math.nan)
 
     def reset(self) -> None:
+        self._pending.clear()
         self._ring.clear()
         self.estimate = FitEstimate(math.nan, math.nan, 0.0, math.nan)
 
     def add(self, prediction: float, target: float) -> None:
-        """A pair: ê made τ ago, and the error it should have predicted (both rad). NaN pairs skipped."""
+        """A pair: ê made τ ago, and the error it should have predicted (both rad). NaN pairs skipped.
+        Queued like `DelayEstimator.add`: the next snapshot writes it into the window."""
         if prediction == prediction and target == target:
-            self._ring.add(prediction, target)
+            pending = self._pending
+            pending.append((prediction, target))
+            if len(pending) >= self._ring.size:
+                self._flush()
+
+    def _flush(self) -> None:
+        add = self._ring.add
+        for prediction, target in self._pending:
+            add(prediction, target)
+        self._pending.clear()
 
     def snapshot(self) -> np.ndarray:
+        self._flush()
         return self._ring.ordered()
 
     def compute(self, rows: np.ndarray) -> FitEstimate:
@@ -355,7 +387,8 @@ class OnlineMonitor:
 
     def tick(self, t: float, command_sent: float, measured: float, speed: float,
              prediction_then: float, target_now: float, measured_age_s: float = 0.0) -> None:
-        """One grid cycle: ring writes only (the numpy work is `refresh`, off the control path)."""
+        """One grid cycle: two queue appends (the window writes happen at `snapshot`, the numpy work
+        in `refresh`, both off the control path)."""
         self.delay.add(t, command_sent, measured, speed, measured_age_s)
         self.fit.add(prediction_then, target_now)
         self._last_t = t

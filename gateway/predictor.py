@@ -162,6 +162,7 @@ class OnnxPredictor:
         self._binding.bind_ortvalue_input(metadata.input_name, ort.OrtValue.ortvalue_from_numpy(self._input))
         self._binding.bind_ortvalue_output(metadata.output_name, ort.OrtValue.ortvalue_from_numpy(self._output))
         self._row = self._input[0]
+        self._e_hat = self._output.item      # the one float32 as a Python float (no numpy scalar)
         # The public run_with_iobinding re-checks WebGPU graph capture on every call (about 1.3 µs);
         # on the CPU provider it then calls the C++ session's method with the same arguments, which
         # is what we bind here when this onnxruntime exposes it (tests check both give the same ê).
@@ -182,7 +183,7 @@ class OnnxPredictor:
         """ê(t+τ) for one tap-major feature vector of length taps·features (SI units)."""
         np.copyto(self._row, x)
         self._run()
-        return float(self._output[0, 0])
+        return self._e_hat()
 
 
 def load_predictor(model_path: str | Path) -> tuple[OnnxPredictor, ModelMetadata]:

@@ -221,3 +221,23 @@ def test_the_age_of_the_sampled_report_is_not_counted_as_delay():
         est.add(t, float(steer(t)), float(steer(t - age - 0.2)), 10.0, measured_age_s=age)
     estimate = est.compute(est.snapshot())
     assert estimate.accepted and abs(estimate.delay_s - 0.2) < 0.010
+
+
+def test_queued_samples_give_the_same_windows_whenever_they_are_written():
+    """tick() only queues (the control path); the window written at every snapshot, once at the end,
+    or by the bound when nobody snapshots, is the same to the bit, a fit reset included."""
+    rng = np.random.default_rng(4)
+    rows = [(k * T, float(rng.normal(0.0, 0.2)), float(rng.normal(0.0, 0.2)), float(rng.uniform(0.0, 12.0)),
+             float(rng.normal(0.0, 0.1)) if k % 7 else math.nan, float(rng.normal(0.0, 0.1)),
+             float(rng.uniform(0.0, 0.01))) for k in range(3000)]
+    eager, lazy = OnlineMonitor(T, 0.2), OnlineMonitor(T, 0.2)
+    for k, row in enumerate(rows):
+        eager.tick(*row)
+        lazy.tick(*row)
+        eager.snapshot()
+        if k == 1700:
+            eager.fit.reset()
+            lazy.fit.reset()
+        assert len(lazy.delay._pending) < lazy.delay._ring.size and len(lazy.fit._pending) < lazy.fit._ring.size
+    for a, b in zip(eager.snapshot(), lazy.snapshot(), strict=True):
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
