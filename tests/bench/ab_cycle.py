@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.machinery
 import importlib.util
 import math
 import os
@@ -36,6 +37,19 @@ T = 0.05
 WARMUP = 500
 
 
+def map_data(tree: Path, name: str) -> None:
+    """`name`.data.config, .dbc and .models (after `name`.data itself) onto the tree's own config/, dbc/ and models/, as
+    pyproject's package-dir maps them for the installed package: gateway/resources.py finds the
+    embedded config and DBC through them (the simulator's defaults)."""
+    for folder in ("config", "dbc", "models"):
+        full = f"{name}.data.{folder}"
+        path = [str(tree / folder)]
+        spec = importlib.machinery.ModuleSpec(full, importlib.machinery.NamespaceLoader(full, path, None),
+                                              is_package=True)
+        spec.submodule_search_locations = path
+        sys.modules[full] = importlib.util.module_from_spec(spec)
+
+
 def load_tree(tree: Path, name: str) -> types.ModuleType:
     """`tree`/gateway imported as package `name` (its modules import each other relatively)."""
     spec = importlib.util.spec_from_file_location(name, tree / "gateway" / "__init__.py",
@@ -44,6 +58,8 @@ def load_tree(tree: Path, name: str) -> types.ModuleType:
     package = importlib.util.module_from_spec(spec)
     sys.modules[name] = package
     spec.loader.exec_module(package)
+    importlib.import_module(f"{name}.data")
+    map_data(tree, name)
     for module in ("config", "wiring", "loop"):
         importlib.import_module(f"{name}.{module}")
     return package
