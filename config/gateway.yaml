@@ -42,8 +42,8 @@ vehicle:
 compensator:
   mode: on             # on | shadow | off (simulator default: on)
   # kp, ki, kd: chosen by `dbw-gateway evaluate tune` on tuning seeds only (docs/evaluation.md)
-  kp: 0.6
-  ki: 0.5               # 1/s (PI branch, |desired yaw rate| < w0)
+  kp: 0.7
+  ki: 0.0               # 1/s (PI branch, |desired yaw rate| < w0)
   kd: 0.0               # s   (PD branch, |desired yaw rate| > w0)
   period_s: 0.05        # T
   yaw_rate_threshold_deg_s: 2.0   # w0

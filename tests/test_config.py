@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
 import shutil
 from pathlib import Path
@@ -48,9 +49,12 @@ def test_accel_schedule_loads_in_m_per_s2(tmp_path: Path, good: dict) -> None:
 
 
 def test_the_shipped_default_is_the_tuned_one() -> None:
-    """config/gateway.yaml carries what `dbw-gateway evaluate tune` chose (docs/evaluation.md)."""
+    """config/gateway.yaml carries what `dbw-gateway evaluate tune --stage gains` chose
+    (reports/tune-gains; docs/evaluation.md)."""
     cfg = load_config(EXAMPLE)
-    assert (cfg.compensator.kp, cfg.compensator.ki, cfg.compensator.kd) == (0.6, 0.5, 0.0)
+    tuned = json.loads((REPO / "reports" / "tune-gains" / "tuning.json").read_text())["gains"]["chosen"]
+    assert (cfg.compensator.kp, cfg.compensator.ki, cfg.compensator.kd) == (tuned["kp"], tuned["ki"], tuned["kd"])
+    assert tuned["admissible"]
     assert cfg.compensator.gain_schedule_m_s == pytest.approx((15 / 3.6, 25 / 3.6, 30 / 3.6, 40 / 3.6))
     assert cfg.compensator.gain_schedule_accel_m_s2 == (0.5, 1.5)
     assert cfg.model is not None and cfg.model.pinned

@@ -176,3 +176,27 @@ def test_accel_band_tuning_picks_the_least_restrictive_admissible_band(monkeypat
     assert result["chosen"] == (admissible[0] if admissible else None)
     # the band can only take correction away: it is never worse than no band by more than noise
     assert band["worst_pct"] >= none["worst_pct"] - 0.5
+
+
+def test_gains_stage_tunes_the_full_correction_and_reports_the_grid(monkeypatch, tmp_path):
+    """`evaluate tune --stage gains` on a one-point grid and one tuning seed: the variant runs at g = 1
+    (adaptation off, so u1 is applied from the first cycle) and the report names the choice."""
+    from dbw_gateway.evaluate import tuning
+    from dbw_gateway.evaluate.runner import variant_config
+
+    base = load_config(DEFAULT_CONFIG)
+    assert base.adaptation.enabled                       # the shipped config adapts g ...
+    tuned = variant_config(base, Variant("x", base.model.path, kp=0.5, full_gain=True))
+    assert not tuned.adaptation.enabled and tuned.compensator.kp == 0.5   # ... the tuning does not
+    monkeypatch.setattr(tuning, "KP_GRID", (0.6,))
+    monkeypatch.setattr(tuning, "KI_GRID", (0.0,))
+    monkeypatch.setattr(tuning, "KD_GRID", (0.0,))
+    data = tuning.run_tuning(config_path=DEFAULT_CONFIG, base=base, out_dir=tmp_path, jobs=2, progress=False,
+                             baselines_dir=None, variants=None, seeds=(101,), quiet=True, stage="gains")
+    chosen = data["gains"]["chosen"]
+    assert (chosen["kp"], chosen["ki"], chosen["kd"]) == (0.6, 0.0, 0.0)
+    assert data["gains"]["lookahead_gain_s"] == protocol.RULE_LOOKAHEAD_GAIN_S
+    assert chosen["dlc_max_e_pct"] > 20.0             # applied from the first cycle: g = 1, not 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "Chosen: kp = 0.6, ki = 0.0, kd = 0.0" in summary
+    assert json.loads((tmp_path / "tuning.json").read_text())["stage"] == "gains"

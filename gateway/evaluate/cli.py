@@ -57,6 +57,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--cluster", default=None, metavar="ADDRESS",
                         help="run the campaign on an existing Dask distributed scheduler (e.g. tcp://host:8786) "
                              "instead of the local process pool; same results")
+    parser.add_argument("--stage", default="all", choices=("all", "gains"),
+                        help="tune: every step, or the compensator gains alone at the rule's look-ahead")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
     return parser
@@ -146,5 +148,5 @@ def run(args: argparse.Namespace) -> int:
     elif args.what == "scaling":
         scaling.run_scaling(config_path=config_path, base=base, out_dir=out)
     else:
-        tuning.run_tuning(seeds=_ints(args.seeds, "seeds"), **common)
+        tuning.run_tuning(seeds=_ints(args.seeds, "seeds"), stage=args.stage, **common)
     return 0

@@ -75,6 +75,8 @@ class Variant:
     compensator_overrides: tuple[tuple[str, object], ...] = ()
     # the gateway config this variant starts from (None = the campaign's); e.g. a calibrated car's
     config_path: Path | None = None
+    # the full correction from the first cycle (gain adaptation off, g = 1): what kp, ki, kd are tuned for
+    full_gain: bool = False
 
 
 class RecordCollector:
@@ -119,7 +121,8 @@ def variant_config(base: GatewayConfig, variant: Variant) -> GatewayConfig:
                    ki=comp.ki if variant.ki is None else variant.ki,
                    kd=comp.kd if variant.kd is None else variant.kd,
                    **extra)
-    return replace(base, model=model, compensator=comp)
+    adaptation = replace(base.adaptation, enabled=False) if variant.full_gain else base.adaptation
+    return replace(base, model=model, compensator=comp, adaptation=adaptation)
 
 
 _configs: dict[str, GatewayConfig] = {}

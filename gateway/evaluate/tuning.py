@@ -5,6 +5,9 @@
 2. Compensator gains at 30 km/h with the rule's k: the grid point with the best mean of the max-error
    and RMS steering-rate improvements on the DLC, among those that make no guard scenario (straight,
    U-turn) worse by more than protocol.MATERIALLY_WORSE_PCT in max error or in RMS steering rate.
+   The gains are tuned at the full correction (gain adaptation off, g = 1): they say what u1 is, and
+   the adaptation then chooses how much of it a car and planner get. `--stage gains` runs this step
+   alone at the rule's look-ahead (protocol.RULE_LOOKAHEAD_GAIN_S).
 """
 
 from __future__ import annotations
@@ -21,9 +24,12 @@ from .campaign import run_campaign
 from .report import summarize, write_json
 from .runner import ORIGINAL, Case, Variant
 
-KP_GRID = (0.25, 0.5, 0.6, 0.75, 1.0)
-KI_GRID = (0.0, 0.5, 1.0, 3.0)
-KD_GRID = (0.0, 0.01, 0.03)
+# The first release's grid was kp 0.25/0.5/0.6/0.75/1, ki 0/0.5/1/3, kd 0/0.01/0.03 (reports/tune):
+# kp 0.25, ki 3 and kd 0.03 were never within 3 points of the best; 0.7 and 0.8 fill the gap at the top.
+KP_GRID = (0.5, 0.6, 0.7, 0.75, 0.8, 1.0)
+KI_GRID = (0.0, 0.5, 1.0)
+KD_GRID = (0.0, 0.01)
+STAGES = ("all", "gains")
 GUARD_SCENARIOS = ("straight", "uturn")
 # Speed gain schedules tried, km/h: fade-in only, then fade-outs from the widest to the narrowest band.
 SCHEDULE_CANDIDATES_KMH = ((15.0, 25.0), (15.0, 25.0, 40.0, 50.0), (15.0, 25.0, 35.0, 45.0),
@@ -57,7 +63,8 @@ def tune_gains(config_path: Path, base: GatewayConfig, k: float, seeds, jobs, pr
     if base.model is None:
         return {}
     combos = list(itertools.product(KP_GRID, KI_GRID, KD_GRID))
-    variants = [Variant(ORIGINAL)] + [Variant(f"kp={kp} ki={ki} kd={kd}", base.model.path, kp=kp, ki=ki, kd=kd)
+    variants = [Variant(ORIGINAL)] + [Variant(f"kp={kp} ki={ki} kd={kd}", base.model.path, kp=kp, ki=ki, kd=kd,
+                                              full_gain=True)
                                       for kp, ki, kd in combos]
     cases = [Case(scenario="dlc", speed_kmh=30.0, seed=s, lookahead_gain_s=k) for s in seeds]
     cases += [Case(scenario=sc, seed=s, lookahead_gain_s=k) for sc in GUARD_SCENARIOS for s in seeds[:3]]
@@ -159,7 +166,8 @@ def tune_accel_schedule(config_path: Path, base: GatewayConfig, speed_band_kmh, 
 
 
 def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: int | None, progress: bool,
-               baselines_dir: Path | None, variants: list[str] | None, seeds=None, quiet: bool = False) -> dict:
+               baselines_dir: Path | None, variants: list[str] | None, seeds=None, quiet: bool = False,
+               stage: str = "all") -> dict:
     del baselines_dir, variants
     seeds = seeds or protocol.TUNING_SEEDS
     overlap = set(seeds) & set(protocol.EVALUATION_SEEDS)
@@ -168,6 +176,8 @@ def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
 
         raise UserError(f"--seeds: {sorted(overlap)} are evaluation seeds; tuning must not see them")
     out_dir.mkdir(parents=True, exist_ok=True)
+    if stage == "gains":
+        return _run_gains_stage(config_path, base, out_dir, seeds, jobs, progress, quiet)
     planner = tune_planner(config_path, seeds, jobs, progress)
     k30 = planner[30.0]["chosen_k"]
     gains = tune_gains(config_path, base, k30, seeds, jobs, progress)
@@ -183,17 +193,7 @@ def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
         grid = ", ".join(f"{r['k']:g}→{r['cones']:.1f}/{r['max_e']:.2f}" for r in p["grid"])
         lines.append(f"| {v:g} | {p['chosen_k']:g} | {grid} |")
     if gains:
-        c = gains["chosen"]
-        lines += ["", f"## Compensator gains (DLC 30 km/h, k = {k30:g})", "",
-                  f"Chosen: kp = {c['kp']}, ki = {c['ki']}, kd = {c['kd']} (DLC max e {c['dlc_max_e_pct']:+.1f} %, "
-                  f"RMS rate {c['dlc_rms_rate_pct']:+.1f} %, worst guard {c['guard_worst_max_e_pct']:+.1f} %)", "",
-                  "| kp | ki | kd | DLC max e [%] | DLC RMS rate [%] | worst guard max e [%] | worst guard RMS rate [%] "
-                  "| admissible |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for r in gains["grid"]:
-            lines.append(f"| {r['kp']} | {r['ki']} | {r['kd']} | {r['dlc_max_e_pct']:+.1f} | "
-                         f"{r['dlc_rms_rate_pct']:+.1f} | {r['guard_worst_max_e_pct']:+.1f} | "
-                         f"{r['guard_worst_rms_rate_pct']:+.1f} | {r['admissible']} |")
+        lines += _gains_lines(gains)
     if schedule:
         lines += ["", "## Speed gain schedule (seeds " + ", ".join(map(str, schedule["seeds"])) + ")", "",
                   "Max-error improvement [%] of the seed-mean per case; chosen: the first (widest) schedule "
@@ -218,6 +218,40 @@ def run_tuning(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
             worse = ", ".join(r["worse_than_5pct"]) or "none"
             lines.append(f"| {r['accel_band_m_s2'] or 'none'} | {r['dlc_30_pct']:+.1f} | {r['worst_case']} | "
                          f"{r['worst_pct']:+.1f} | {worse} |")
+    text = "\n".join(lines) + "\n"
+    (out_dir / "summary.md").write_text(text)
+    if not quiet:
+        print(text)
+    return data
+
+
+def _gains_lines(gains: dict) -> list[str]:
+    """The gains section of summary.md: the choice and the whole grid, best first."""
+    c = gains["chosen"]
+    lines = ["", f"## Compensator gains (DLC 30 km/h, k = {gains['lookahead_gain_s']:g}, full correction g = 1)", "",
+             f"Chosen: kp = {c['kp']}, ki = {c['ki']}, kd = {c['kd']} (DLC max e {c['dlc_max_e_pct']:+.1f} %, "
+             f"RMS rate {c['dlc_rms_rate_pct']:+.1f} %, worst guard {c['guard_worst_max_e_pct']:+.1f} %)", "",
+             "| kp | ki | kd | DLC max e [%] | DLC RMS rate [%] | worst guard max e [%] | worst guard RMS rate [%] "
+             "| admissible |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in gains["grid"]:
+        lines.append(f"| {r['kp']} | {r['ki']} | {r['kd']} | {r['dlc_max_e_pct']:+.1f} | "
+                     f"{r['dlc_rms_rate_pct']:+.1f} | {r['guard_worst_max_e_pct']:+.1f} | "
+                     f"{r['guard_worst_rms_rate_pct']:+.1f} | {r['admissible']} |")
+    return lines
+
+
+def _run_gains_stage(config_path: Path, base: GatewayConfig, out_dir: Path, seeds, jobs, progress,
+                     quiet: bool) -> dict:
+    """`--stage gains`: the gains alone at the rule's look-ahead (the planner rule is `evaluate settings`')."""
+    gains = tune_gains(config_path, base, protocol.RULE_LOOKAHEAD_GAIN_S, seeds, jobs, progress)
+    data = {"seeds": list(seeds), "stage": "gains", "gains": gains}
+    write_json(out_dir / "tuning.json", data)
+    lines = ["# Tuning: compensator gains (tuning seeds " + ", ".join(map(str, seeds)) + ")", "",
+             f"Admissible: no guard scenario ({', '.join(GUARD_SCENARIOS)}; seeds {', '.join(map(str, seeds[:3]))}) "
+             f"worse by more than {protocol.MATERIALLY_WORSE_PCT:g} % in max error or RMS steering-wheel rate; "
+             "chosen: the admissible point with the best mean of the DLC's two improvements."]
+    lines += _gains_lines(gains) if gains else ["", "No model in the config: nothing to tune."]
     text = "\n".join(lines) + "\n"
     (out_dir / "summary.md").write_text(text)
     if not quiet:
