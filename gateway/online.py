@@ -207,7 +207,9 @@ class DelayEstimator:
         self.min_ncc = float(min_ncc)
         # rows: t, u, θ, excited, age of θ (s since its report arrived)
         self._ring = _Ring(max(self.max_lag + 3, math.ceil(window_s / period_s)), 5)
-        self._pending: list[tuple[float, float, float, float, float]] = []   # add()ed, not yet in the ring
+        # add()ed samples not yet in the ring, flat (5 values each): a tuple per sample would be one
+        # more object for the garbage collector to count per cycle
+        self._pending: list[float] = []
         self._t_prev = math.nan
         self._u_prev = math.nan
         self._history: deque[float] = deque(maxlen=DELAY_HISTORY)
@@ -241,14 +243,15 @@ class DelayEstimator:
         exactly as one write per sample would have (`_write`).
         """
         pending = self._pending
-        pending.append((t, command, measured, speed, measured_age_s))
-        if len(pending) >= self._ring.size:      # nobody snapshots (a bench, a test): bounded anyway
+        pending.extend((t, command, measured, speed, measured_age_s))
+        if len(pending) >= 5 * self._ring.size:      # nobody snapshots (a bench, a test): bounded anyway
             self._flush()
 
     def _flush(self) -> None:
-        for row in self._pending:
-            self._write(*row)
-        self._pending.clear()
+        pending = self._pending
+        for i in range(0, len(pending), 5):
+            self._write(pending[i], pending[i + 1], pending[i + 2], pending[i + 3], pending[i + 4])
+        pending.clear()
 
     def _write(self, t: float, command: float, measured: float, speed: float, measured_age_s: float) -> None:
         """One sample into the window: the command rate since the previous one decides `excited`."""
@@ -325,7 +328,7 @@ class FitMonitor:
         self.min_samples_s = float(min_samples_s)
         self.min_target_std_rad = float(min_target_std_rad)
         self._ring = _Ring(max(3, math.ceil(window_s / period_s)), 2)    # prediction, target
-        self._pending: list[tuple[float, float]] = []    # add()ed, not yet in the ring
+        self._pending: list[float] = []    # add()ed pairs not yet in the ring, flat (as the delay's)
         self.estimate = FitEstimate(math.nan, math.nan, 0.0, math.nan)
 
     def reset(self) -> None:
@@ -338,15 +341,15 @@ class FitMonitor:
         Queued like `DelayEstimator.add`: the next snapshot writes it into the window."""
         if prediction == prediction and target == target:
             pending = self._pending
-            pending.append((prediction, target))
-            if len(pending) >= self._ring.size:
+            pending.extend((prediction, target))
+            if len(pending) >= 2 * self._ring.size:
                 self._flush()
 
     def _flush(self) -> None:
-        add = self._ring.add
-        for prediction, target in self._pending:
-            add(prediction, target)
-        self._pending.clear()
+        pending, add = self._pending, self._ring.add
+        for i in range(0, len(pending), 2):
+            add(pending[i], pending[i + 1])
+        pending.clear()
 
     def snapshot(self) -> np.ndarray:
         self._flush()
