@@ -20,6 +20,7 @@ is subtracted to give the actuator's own delay.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -35,6 +36,11 @@ RATE_LIMIT_RAD_S = EcuParams().rate_max_rad_s   # the simulator ECU's default ra
 RATE_LIMITED_SHARE = 0.7                # |dθ/dt| at this share of the rate limit: the limit shapes θ
 RATE_LIMITED_MARGIN_S = 0.5             # rows this close to a rate-limited one are left out too
 RATE_SMOOTHING_S = 0.04                 # two report periods: the 50 Hz angle steps on the fine grid
+RATE_BIN_RAD_S = math.radians(10.0)     # histogram bin of the wheel's rate for the pile-up search
+RATE_PILEUP_FROM = 0.2                  # search the pile-up above this share of the default limit (100 deg/s)
+RATE_PILEUP_BELOW_RAD_S = math.radians(100.0)   # the pile-up is compared with the rates this far below it
+RATE_PILEUP_CONTRAST = 3.0              # peak bin / median bin below it: the family's limited logs 13-14
+RATE_PILEUP_MIN_SHARE = 0.01            # rows at the pile-up: at least this share of the valid rows
 
 
 @dataclass(frozen=True)
@@ -48,6 +54,7 @@ class ActuatorFit:
     rmse_rad: float             # RMSE(θ − θ̂) at the optimum
     rmse_unmodelled_rad: float  # RMSE(θ − u): the error with no actuator model
     samples: int
+    rate_limit_rad_s: float = RATE_LIMIT_RAD_S   # the rate limit in the model (observed_rate_limit's)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,8 +72,10 @@ def _lag(u: np.ndarray, alpha: float, start: float, max_step: float) -> np.ndarr
     return out
 
 
-def fit_actuator(table: AlignedTable, report_period_s: float) -> ActuatorFit:
-    """Grid fit of (dead time, lag) on a fine table (period ≤ 0.02 s)."""
+def fit_actuator(table: AlignedTable, report_period_s: float,
+                 rate_limit_rad_s: float = RATE_LIMIT_RAD_S) -> ActuatorFit:
+    """Grid fit of (dead time, lag) on a fine table (period ≤ 0.02 s), the motor limited to
+    `rate_limit_rad_s` (the one the log shows: the closed-loop estimate's plant gets it too)."""
     period = table.period_s
     max_shift = int(round(MAX_DELAY_S / period))
     runs = valid_runs(table, max(max_shift + 2, int(MIN_RUN_S / period)))
@@ -87,7 +96,7 @@ def fit_actuator(table: AlignedTable, report_period_s: float) -> ActuatorFit:
         count += target.size
         for i, tc in enumerate(LAG_GRID_S):
             alpha = 1.0 if tc <= 0 else 1.0 - np.exp(-period / tc)
-            lagged = _lag(u, alpha, float(theta[0]), RATE_LIMIT_RAD_S * period)
+            lagged = _lag(u, alpha, float(theta[0]), rate_limit_rad_s * period)
             for j, shift in enumerate(shifts):
                 predicted = lagged[max_shift - shift:lagged.size - shift]
                 sse[i, j] += float(np.sum((target - predicted) ** 2))
@@ -96,7 +105,48 @@ def fit_actuator(table: AlignedTable, report_period_s: float) -> ActuatorFit:
     age = 0.5 * report_period_s
     return ActuatorFit(delay_s=max(dead_time - age, period), lag_s=float(LAG_GRID_S[i]), dead_time_s=dead_time,
                        sampling_age_s=age, rmse_rad=float(np.sqrt(sse[i, j] / count)),
-                       rmse_unmodelled_rad=float(np.sqrt(unmodelled / count)), samples=count)
+                       rmse_unmodelled_rad=float(np.sqrt(unmodelled / count)), samples=count,
+                       rate_limit_rad_s=float(rate_limit_rad_s))
+
+
+def _wheel_rates(fine: AlignedTable) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(rows, smoothed |dθ/dt|) per log of the fine table (a rate never spans two logs)."""
+    period = fine.period_s
+    theta = np.asarray(fine["measured_angle"], dtype=float)
+    segment = np.asarray(fine["segment"])
+    width = max(1, int(round(RATE_SMOOTHING_S / period)))
+    out = []
+    for value in np.unique(segment):
+        rows = np.flatnonzero(segment == value)
+        if rows.size >= 2:
+            out.append((rows, np.convolve(np.abs(np.gradient(theta[rows], period)), np.ones(width) / width,
+                                          mode="same")))
+    return out
+
+
+def observed_rate_limit(fine: AlignedTable, default_rad_s: float = RATE_LIMIT_RAD_S) -> tuple[float, bool]:
+    """The actuator's rate limit as the log shows it, and whether the log showed it.
+
+    Why from the log: the limit is the actuator's (motor speed, valve flow), not on CAN and not in the
+    config; the ECU default (`default_rad_s`, 500 deg/s) is only the simulator EPS's. A wheel held at its
+    limit turns at that one rate for whole stretches, so the valid rows' |dθ/dt| piles up there: in the
+    family's shadow logs 480-520 deg/s on EPS and 340-380 deg/s on the hydraulic actuators (360 deg/s),
+    13-14 times the median bin of the 100 deg/s below, while a plant that never reaches its limit has
+    no pile-up (counts fall with the rate). No pile-up: `default_rad_s`, False."""
+    valid = np.asarray(fine["valid"], dtype=bool)
+    rates = np.concatenate([rate[valid[rows]] for rows, rate in _wheel_rates(fine)] or [np.zeros(0)])
+    rates = rates[np.isfinite(rates)]
+    low = RATE_PILEUP_FROM * default_rad_s
+    if rates.size == 0 or rates.max() <= low + RATE_PILEUP_BELOW_RAD_S:
+        return default_rad_s, False
+    counts, edges = np.histogram(rates, bins=np.arange(low, rates.max() + RATE_BIN_RAD_S, RATE_BIN_RAD_S))
+    below = int(round(RATE_PILEUP_BELOW_RAD_S / RATE_BIN_RAD_S))
+    peak = int(np.argmax(counts[below:])) + below
+    reference = float(np.median(counts[peak - below:peak]))
+    near = np.abs(rates - 0.5 * (edges[peak] + edges[peak + 1])) <= 1.5 * RATE_BIN_RAD_S
+    if counts[peak] < RATE_PILEUP_CONTRAST * max(reference, 1.0) or near.mean() < RATE_PILEUP_MIN_SHARE:
+        return default_rad_s, False
+    return float(np.median(rates[near])), True
 
 
 def rate_limited(fine: AlignedTable, rate_limit_rad_s: float = RATE_LIMIT_RAD_S) -> np.ndarray:
@@ -108,17 +158,9 @@ def rate_limited(fine: AlignedTable, rate_limit_rad_s: float = RATE_LIMIT_RAD_S)
     0.05 s lag; 0.36 s with the lag and the ECU's one-step line) the pass-through car weaves into the
     limit, and with those rows Fig. 7's τ is 0.42 s (3 x 25 s) or 0.60 s, the search's edge (3 x 80 s);
     without them 0.36 s on both (9 % and 37 % of the rows)."""
-    period = fine.period_s
-    theta = np.asarray(fine["measured_angle"], dtype=float)
-    segment = np.asarray(fine["segment"])
-    width = max(1, int(round(RATE_SMOOTHING_S / period)))
-    margin = int(round(RATE_LIMITED_MARGIN_S / period))
-    masked = np.zeros(theta.size, dtype=bool)
-    for value in np.unique(segment):
-        rows = np.flatnonzero(segment == value)
-        if rows.size < 2:
-            continue
-        rate = np.convolve(np.abs(np.gradient(theta[rows], period)), np.ones(width) / width, mode="same")
+    margin = int(round(RATE_LIMITED_MARGIN_S / fine.period_s))
+    masked = np.zeros(fine.n_rows, dtype=bool)
+    for rows, rate in _wheel_rates(fine):
         fast = (rate >= RATE_LIMITED_SHARE * rate_limit_rad_s).astype(float)
         masked[rows] = np.convolve(fast, np.ones(2 * margin + 1), mode="same") > 0.5
     return masked

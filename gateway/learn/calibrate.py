@@ -56,7 +56,12 @@ LEARNED_VALID_S = 200.0                  # aligned data a learned candidate need
                                          # every candidate left the road)
 MIN_COMMAND_STD_RAD = math.radians(10.0)  # spread of the planner's command: below it the drives are
                                          # straight-line (the shipped training straights: 4.6°, curvy 84–120°)
-MIN_DELAY_CONFIDENCE = 0.9               # cross-correlation peak: below it u and θ do not share a delay
+MIN_DELAY_CONFIDENCE = 0.9               # cross-correlation peak: below it u and θ do not share one delay. With
+                                         # the rate-limited rows out the family's 12 plants (delay, EPS,
+                                         # hydraulic) give 0.999-1.000; with them in, 0.74-0.92 with the peak at
+                                         # the search's edge (0.60 s, the true τ 0.29-0.36 s: a wrong delay);
+                                         # unrelated angle (another drive's) -0.04-0.10, a held wheel 0.00
+UNRELATED_CONFIDENCE = 0.5               # below it the angle does not follow the command at all
 REQUIRED_ROLES = ("command_in", "measured_angle")
 CANDIDATE_NETWORKS = ("tdnn", "linear")
 
@@ -158,10 +163,22 @@ def check_sufficient(table, fine, features: tuple[str, ...], delay: dict) -> Non
         raise UserError(f"too little steering excitation: the command's spread is {math.degrees(spread):.1f} deg "
                         f"(std), calibrate needs at least {math.degrees(MIN_COMMAND_STD_RAD):.0f} deg: add "
                         f"drives with curves or lane changes")
+    check_delay_identifiable(delay)
+
+
+def check_delay_identifiable(delay: dict) -> None:
+    """Refuse (UserError) when u and θ do not share one delay: the cross-correlation peak below
+    `MIN_DELAY_CONFIDENCE`. The hint tells a wheel that does not follow the command (ECU not engaged,
+    wrong signal) from one that follows it, but not by one delay (a limit the log did not show)."""
     confidence = float(delay["xcorr"]["confidence"])
-    if not confidence >= MIN_DELAY_CONFIDENCE:
-        raise UserError(f"the delay is not identifiable: command/angle cross-correlation peak {confidence:.2f}, "
-                        f"calibrate needs at least {MIN_DELAY_CONFIDENCE} (is the ECU engaged in these logs?)")
+    if confidence >= MIN_DELAY_CONFIDENCE:
+        return
+    hint = ("the angle does not follow the command: is the ECU engaged in these logs, are command_in and "
+            "measured_angle the right signals?" if not confidence >= UNRELATED_CONFIDENCE else
+            f"the angle follows the command, but not by one delay (peak at {delay['xcorr']['tau_s']:.2f} s): an "
+            f"actuator limit the logs do not show as a rate pile-up, or drives that are mostly at the limit")
+    raise UserError(f"the delay is not identifiable: command/angle cross-correlation peak {confidence:.2f}, "
+                    f"calibrate needs at least {MIN_DELAY_CONFIDENCE} ({hint})")
 
 
 def _feature_sets(table, pca_selected: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
@@ -213,7 +230,7 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
     decoded, dropped = decode_logs([Path(p) for p in logs], config, progress)
     table = build_table(decoded, period_s=period)
     fine = build_table(decoded, period_s=FINE_PERIOD_S)
-    rate_limited_share = _drop_rate_limited(table, fine)
+    rate_limited_share, rate_limit = _drop_rate_limited(table, fine)
     timings["decode_s"] = time.perf_counter() - begin
 
     delay = delay_report(fine, max_shift_s=FIG7_MAX_SHIFT_S)
@@ -282,7 +299,7 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
     from .actuator_fit import fit_actuator
     from .calibrate_output import write_config, write_report
 
-    fit = fit_actuator(fine, _report_period(decoded))
+    fit = fit_actuator(fine, _report_period(decoded), rate_limit["rad_s"])
     closed_loop = None
     scores: dict[str, Any] = {}
     seeds: tuple[int, ...] = ()
@@ -331,7 +348,7 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
                "export": export_record, "train": runs["default"].report, "actuator_fit": fit.to_dict(),
                "closed_loop": closed_loop, "dropped_roles": dropped, "timings": timings,
                "shipped": shipped, "starts": starts, "valid_s": valid_s,
-               "rate_limited_share": rate_limited_share, "warning": warning}
+               "rate_limited_share": rate_limited_share, "rate_limit": rate_limit, "warning": warning}
     report_path = write_report(out_dir, summary, pca_unscaled, pca_standardised)
     return CalibrationResult(model_path=model_path, config_path=written_config, report_path=report_path,
                              tau_s=tau_steps * period, chosen=chosen, criterion=criterion, table=rows,
@@ -394,15 +411,17 @@ def _input_model(config_path: Path) -> Path | None:
     return None if model is None else Path(model.path)
 
 
-def _drop_rate_limited(table, fine) -> float:
+def _drop_rate_limited(table, fine) -> tuple[float, dict]:
     """Leave out of τ, training and the actuator fit the rows where the wheel turned at the actuator's
-    rate limit (actuator_fit.rate_limited: there θ shows the limit, not the delay); the share of the
-    fine table's valid rows dropped."""
-    from .actuator_fit import drop_rows, rate_limited
+    rate limit (actuator_fit.rate_limited: there θ shows the limit, not the delay), the limit as the
+    log shows it (actuator_fit.observed_rate_limit; else the ECU default). Returns the share of the fine
+    table's valid rows dropped and the limit used (rad/s, and whether the log showed it)."""
+    from .actuator_fit import drop_rows, observed_rate_limit, rate_limited
 
-    masked = rate_limited(fine)
+    limit, seen = observed_rate_limit(fine)
+    masked = rate_limited(fine, limit)
     drop_rows(table, fine, masked)
-    return drop_rows(fine, fine, masked)
+    return drop_rows(fine, fine, masked), {"rad_s": limit, "observed": seen}
 
 
 def _report_period(decoded) -> float:

@@ -127,7 +127,7 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
               f"against {fit['rmse_unmodelled_rad']:.4f} rad unmodelled.", "",
               f"Rows left out where the wheel turned at the actuator's rate limit (within "
               f"{RATE_LIMITED_MARGIN_S:g} s): {100 * summary.get('rate_limited_share', 0.0):.1f} % of the "
-              f"aligned data (there θ shows the limit, not the delay).", "",
+              f"aligned data (there θ shows the limit, not the delay); {_rate_limit_line(summary)}.", "",
               "## Table I: PCA of the candidate features", "", "![Table I](table1_pca.png)", "",
               markdown_table(pca_unscaled, pca_standardised).rstrip(), "",
               "Feature sets trained: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in summary["feature_sets"].items())
@@ -192,3 +192,13 @@ def _json(summary: dict) -> str:
         raise TypeError(type(value).__name__)
 
     return json.dumps(summary, indent=1, default=default)
+
+
+def _rate_limit_line(summary: dict) -> str:
+    """Which rate limit the left-out rows were measured against, and where it came from."""
+    limit = summary.get("rate_limit") or {}
+    if not limit:
+        return "the ECU default rate limit"
+    source = ("where the wheel's rate piles up in the logs" if limit.get("observed") else
+              "the ECU default: the logs show no rate pile-up")
+    return f"rate limit {math.degrees(limit['rad_s']):.0f} deg/s ({source})"

@@ -83,7 +83,7 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
     defaults = SimParams()
     ecu = defaults.ecu if isinstance(defaults.ecu, EcuParams) else EcuParams()
     planner = defaults.planner if isinstance(defaults.planner, PlannerParams) else PlannerParams()
-    params = replace(defaults, ecu=replace(ecu, tau_s=fit.delay_s, lag_s=fit.lag_s),
+    params = replace(defaults, ecu=replace(ecu, tau_s=fit.delay_s, lag_s=fit.lag_s, rate_max_rad_s=fit.rate_limit_rad_s),
                      planner=replace(planner, lookahead_gain_s=LOOKAHEAD_GAIN_S))
     rows = []
     for seed in seeds:
