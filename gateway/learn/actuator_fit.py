@@ -12,6 +12,8 @@ actuator's rate (the ECU default, 500 deg/s), and a log where the car weaves hit
 to a rate-limited weave takes the limit's phase loss for lag: on issue 11's test plant (0.30 s, 0.05 s;
 three 25 s drives, one weaving to 5.6 rad at 1 Hz) the lag-only fit gave 0.12 s (that drive alone
 0.18 s, RMSE 0.26 rad), the rate-limited fit 0.05 s (RMSE 0.16 → 0.058 rad).
+The limit is the one the log shows (`observed_rate_limit`: where the wheel's rate piles up; the ECU
+default when it does not), and the closed-loop estimate's plant gets the same one.
 
 The fitted d is the dead time seen in the log, which includes the age of the reports at sampling
 (latest-value alignment: on average half a report period) — so half the measured-angle report period
