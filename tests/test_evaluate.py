@@ -200,3 +200,17 @@ def test_gains_stage_tunes_the_full_correction_and_reports_the_grid(monkeypatch,
     summary = (tmp_path / "summary.md").read_text()
     assert "Chosen: kp = 0.6, ki = 0.0, kd = 0.0" in summary
     assert json.loads((tmp_path / "tuning.json").read_text())["stage"] == "gains"
+
+
+def test_headline_summary_renders_the_committed_report_without_changing_its_data():
+    """render_summary on reports/headline's metrics: every compensated row shows its u1 share, and
+    the data it was given (what metrics.json holds) is left as it was."""
+    from dbw_gateway.evaluate.headline import render_summary
+
+    data = json.loads((REPO / "reports" / "headline" / "metrics.json").read_text())
+    before = json.dumps(data, sort_keys=True)
+    text = render_summary(data)
+    assert json.dumps(data, sort_keys=True) == before
+    assert "u1 applied [% of cycles]" in text
+    tdnn = next(r for r in data["rows"] if r["variant"] == "tdnn")
+    assert f"| {100 * tdnn['applied_share']:.0f} |" in text

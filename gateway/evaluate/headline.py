@@ -168,10 +168,10 @@ def pairing_lines(pairings: dict) -> list[str]:
 
 def render_summary(data: dict) -> str:
     p = data["protocol"]
-    rows = sorted(data["rows"], key=lambda r: (r["lookahead_gain_s"], r["variant"] != ORIGINAL, r["variant"]))
-    for r in rows:
-        if r["variant"] != ORIGINAL:   # an inactive gateway (u1 held at 0) reads as +0.0: say so in the table
-            r["applied_pct"] = 100.0 * r.get("applied_share", 0.0)
+    # an inactive gateway (u1 held at 0) reads as +0.0: the table says so (copies: `data` is not changed)
+    rows = sorted(({**r, "applied_pct": 100.0 * r.get("applied_share", 0.0)} if r["variant"] != ORIGINAL else r
+                   for r in data["rows"]),
+                  key=lambda r: (r["lookahead_gain_s"], r["variant"] != ORIGINAL, r["variant"]))
     rule_rows = [r for r in rows if r["lookahead_gain_s"] == p["rule_lookahead_gain_s"]]
     family_rows = [r for r in rows if r["variant"] in (ORIGINAL, "tdnn")]
     # with only the original and the TDNN (the demo), the rule's rows are already in the family table
