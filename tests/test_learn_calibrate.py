@@ -244,10 +244,35 @@ def test_the_input_model_is_kept_when_no_candidate_stays_on_the_road():
     assert _keep_input_model(rows, both_off, criterion, Path("x")) is None
 
 
+def test_from_short_logs_a_candidate_must_beat_the_input_model_to_be_shipped():
+    """Under LEARNED_VALID_S of aligned data a candidate that stays on the road but does worse than the
+    input model in the estimate is not shipped; with enough data the closed-loop choice stands."""
+    from dbw_gateway.learn.calibrate import LEARNED_VALID_S
+
+    rows = [{"predictor": "tdnn", "feature_set": "default", "ce": 0.88, "candidate": True},
+            {"predictor": "input config's model", "feature_set": "—", "ce": 0.5, "candidate": False,
+             "variant": "input model"}]
+
+    def run(variant, max_e):
+        return {"variant": variant, "seed": 101, "max_abs_lateral_error_m": max_e, "rms_lateral_error_m": 0.0,
+                "rms_sw_rate_rad_s": 1.0, "completed": True}
+
+    worse = score_variants([run("original", 20.0), run(candidate_name(rows[0]), 0.68), run("input model", 0.49)])
+    best, criterion = choose_candidate(rows, worse)
+    assert criterion == CRITERION_CLOSED_LOOP and best is rows[0]
+    assert _keep_input_model(rows, worse, criterion, Path("x"), 88.0, best) is rows[1]
+    assert _keep_input_model(rows, worse, criterion, Path("x"), LEARNED_VALID_S, best) is None
+    better = score_variants([run("original", 20.0), run(candidate_name(rows[0]), 0.40), run("input model", 0.49)])
+    best, criterion = choose_candidate(rows, better)
+    assert _keep_input_model(rows, better, criterion, Path("x"), 88.0, best) is None
+
+
 @pytest.mark.slow
 def test_too_short_logs_keep_the_input_model_and_say_how_much_more(tmp_path):
-    """Issue 11's first plant: three 25 s drives. Every calibrated candidate leaves the fitted plant's road;
-    calibrate keeps the input model and says, in one line, how much more driving to record."""
+    """Issue 11's first plant: three 25 s drives (88 s aligned). No calibrated candidate does better than
+    the input model on the fitted plant (with kp 0.6 / ki 0.5 every one left its road; with kp 0.7 / ki 0
+    a TDNN stays on it, 0.68 m against the input model's 0.49 m); calibrate keeps the input model and
+    says, in one line, how much more driving to record."""
     from dbw_gateway.config import load_config
 
     drives = [_drive(tmp_path / f"rich_{k}.blf", k, duration_s=25.0, seed=20 + k) for k in range(1, 4)]
@@ -257,3 +282,4 @@ def test_too_short_logs_keep_the_input_model_and_say_how_much_more(tmp_path):
     assert result.model_path.read_bytes() == Path(load_config(CONFIG).model.path).read_bytes()
     assert len(result.warning.splitlines()) == 1
     assert "kept the input config's model" in result.warning and "s more driving" in result.warning
+    assert "did better than it" in result.warning or "stayed on the road" in result.warning

@@ -323,13 +323,16 @@ def calibrate(logs: list[Path], config_path: Path, out_dir: Path, *, starts: int
         timings["sim_check_s"] = time.perf_counter() - begin - sum(timings.values())
     best, criterion = choose_candidate(rows, scores)
     valid_s = float(np.sum(table["valid"])) * period
-    kept = _keep_input_model(rows, scores, criterion, input_model)
+    kept = _keep_input_model(rows, scores, criterion, input_model, valid_s, best)
     warning = ""
     if kept is not None and input_model is not None:
+        why = ("no calibrated candidate stayed on the road in the closed-loop estimate"
+               if criterion != CRITERION_CLOSED_LOOP else
+               "no calibrated candidate did better than it in the closed-loop estimate")
         best, criterion, source, export_record = kept, CRITERION_INPUT_MODEL, input_model, {"kept": str(input_model)}
-        warning = (f"no calibrated candidate stayed on the road in the closed-loop estimate: kept the input "
-                   f"config's model ({input_model.name}); the logs hold {valid_s:.0f} s of aligned data, record "
-                   f"about {max(LEARNED_VALID_S - valid_s, 0.0):.0f} s more driving and calibrate again")
+        warning = (f"{why}: kept the input config's model ({input_model.name}); the logs hold {valid_s:.0f} s of "
+                   f"aligned data, record about {max(LEARNED_VALID_S - valid_s, 0.0):.0f} s more driving and "
+                   f"calibrate again")
     else:
         source, export_record = candidate_files[candidate_name(best)], exports[candidate_name(best)]
     best["chosen"] = True
@@ -382,14 +385,22 @@ def choose_candidate(rows: list[dict], scores: dict) -> tuple[dict, str]:
     return max(candidates, key=lambda r: r["ce"]), CRITERION_CE
 
 
-def _keep_input_model(rows: list[dict], scores: dict, criterion: str, input_model: Path | None) -> dict | None:
-    """The input model's row when the closed-loop estimate found no calibrated candidate eligible but
-    the input model eligible: CE would ship a model that left the road on the fitted plant (issue 11:
-    with 88-136 s of aligned data every candidate did, the linear one CE picks by 6-26 m), where the
-    input model stayed on it. None otherwise (the choice stands)."""
+def _keep_input_model(rows: list[dict], scores: dict, criterion: str, input_model: Path | None,
+                      valid_s: float = math.inf, best: dict | None = None) -> dict | None:
+    """The input model's row when it is eligible in the closed-loop estimate and either no calibrated
+    candidate is (CE would ship a model that left the road on the fitted plant: issue 11, with 88-136 s
+    of aligned data every candidate did, the linear one CE picks by 6-26 m) or the logs hold less than
+    `LEARNED_VALID_S` of aligned data and the chosen candidate's cost is no better than the input
+    model's: a model learned from too little driving must beat what the car has on the estimate (on
+    issue 11's plant with 3 x 20-25 s drives, kp 0.7, a TDNN stays on the fitted plant's road at 0.51-
+    0.68 m, cost 0.20-0.24, where the input model has 0.47-0.49 m, 0.19). None otherwise."""
     score = scores.get("input model")
-    if criterion == CRITERION_CLOSED_LOOP or input_model is None or score is None or not score.eligible:
+    if input_model is None or score is None or not score.eligible:
         return None
+    if criterion == CRITERION_CLOSED_LOOP:
+        chosen = scores.get(candidate_name(best)) if best is not None else None
+        if valid_s >= LEARNED_VALID_S or chosen is None or chosen.cost < score.cost:
+            return None
     row = next((r for r in rows if r.get("variant") == "input model"), None)
     if row is None:
         row = {"predictor": f"input config's model ({input_model.name})", "feature_set": "—", "features": [],
