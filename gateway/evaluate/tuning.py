@@ -29,7 +29,6 @@ from .runner import ORIGINAL, Case, Variant
 KP_GRID = (0.5, 0.6, 0.7, 0.75, 0.8, 1.0)
 KI_GRID = (0.0, 0.5, 1.0)
 KD_GRID = (0.0, 0.01)
-STAGES = ("all", "gains")
 GUARD_SCENARIOS = ("straight", "uturn")
 # Speed gain schedules tried, km/h: fade-in only, then fade-outs from the widest to the narrowest band.
 SCHEDULE_CANDIDATES_KMH = ((15.0, 25.0), (15.0, 25.0, 40.0, 50.0), (15.0, 25.0, 35.0, 45.0),
