@@ -207,6 +207,20 @@ def test_planner_enable_bit_clear_keeps_the_ecu_off():
     assert np.all(result.sw_angle_true == pytest.approx(result.sw_angle_true[0], abs=0.2))
 
 
+def test_a_car_that_leaves_the_road_stops_there_when_asked():
+    # The planner's enable bit clear: the wheel stays straight and the U-turn's car drives off the path.
+    scenario = get_scenario("uturn")
+    kept_on = run_lockstep(scenario, SimSettings(seed=0, planner_enable=False, max_duration_s=30.0))
+    stopped = run_lockstep(scenario, SimSettings(seed=0, planner_enable=False, max_duration_s=30.0,
+                                                 stop_off_road_m=2.0))
+    assert np.max(np.abs(kept_on.lateral_error)) > 5.0
+    assert not stopped.completed
+    assert abs(stopped.lateral_error[-1]) > 2.0 >= np.max(np.abs(stopped.lateral_error[:-1]))
+    n = len(stopped.t)
+    assert n < len(kept_on.t)
+    np.testing.assert_array_equal(stopped.lateral_error, kept_on.lateral_error[:n])   # the same run, up to there
+
+
 def test_reports_carry_the_dbc_scaling_and_rates(dlc_run):
     _, out = dlc_run
     config = load_learn_config(DEFAULT_CONFIG)

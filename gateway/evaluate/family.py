@@ -163,7 +163,8 @@ def render(data: dict) -> str:
         f"lateral error published {p['lateral_error']}. Before every compensated run: a warm-up drive "
         f"(road {p['warmup']['road_seed']}, at most {p['warmup']['max_s']:g} s) in the same gateway. "
         f"Runtime {p['runtime_s'] / 60:.1f} min with {p['jobs']} workers.", "",
-        f"Verdicts: diverged = left the road (max e > 2 m) or did not complete; worse = max e more than "
+        f"Verdicts: diverged = left the road (max e > 2 m: every run, warm-ups too, ends there, as a safety "
+        f"driver would take over; its figures are those of the stretch before) or did not complete; worse = max e more than "
         f"{protocol.MATERIALLY_WORSE_PCT:g} % or raw RMS steering-wheel rate more than {RATE_WORSE_PCT:g} % above "
         f"the original; inactive = u1 applied in under {INACTIVE_SHARE:.0%} of the cycles (counted apart); "
         f"better = max e more than {protocol.MATERIALLY_WORSE_PCT:g} % below; else same.", "",

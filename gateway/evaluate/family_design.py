@@ -23,6 +23,7 @@ from typing import Any
 
 from . import protocol
 from .runner import Case
+from .verdict import DIVERGED_MAX_ERROR_M
 
 COMMAND_RATES_HZ = (20.0, 50.0, 100.0)
 DELAYS_S = (0.1, 0.2, 0.3)
@@ -112,12 +113,17 @@ def select(design: list[tuple[Plant, tuple[str, ...]]], *, rates=None, delays=No
 
 
 def scenario_case(plant: Plant, scenario: str, seed: int, publish_lateral_error: bool) -> Case:
-    """The simulator case of one plant and scenario name (see SCENARIOS)."""
+    """The simulator case of one plant and scenario name (see SCENARIOS).
+
+    Every family run (and the warm-up before it) ends where the car leaves the road: that run is
+    `diverged` whatever follows, a safety driver would take over there, and driving on off the road
+    was a third of the campaign's CPU (the U-turn at 30 m off the path, the gateway judging it)."""
     # pure pursuit's setting is its look-ahead gain (Case.lookahead_gain_s); others carry `setting`
     setting = None if plant.planner == "pure_pursuit" else plant.setting
     common: dict[str, Any] = dict(vehicle=plant.vehicle, actuator=plant.actuator, planner=plant.planner, setting=setting,
                   command_hz=plant.command_hz, delay_s=plant.delay_s, seed=seed,
-                  publish_lateral_error=publish_lateral_error, lookahead_gain_s=plant.setting)
+                  publish_lateral_error=publish_lateral_error, lookahead_gain_s=plant.setting,
+                  stop_off_road_m=DIVERGED_MAX_ERROR_M)
     if scenario == "dlc":
         return Case(scenario="dlc", speed_kmh=DLC_SPEED_KMH, **common)
     if scenario == "uturn":

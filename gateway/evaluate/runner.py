@@ -39,6 +39,8 @@ class Case:
     command_hz: float = 20.0
     publish_lateral_error: bool = False  # the planner sends PlannerStatus (its own lateral error)
     duration_s: float | None = None      # a generated road's length in time (rich); None = its default
+    # End the run where the car leaves the road, |lateral error| above this (m); None drives on.
+    stop_off_road_m: float | None = None
 
     @property
     def family(self) -> bool:
@@ -159,7 +161,8 @@ def sim_inputs(case: Case, config_path: Path):
                               publish_lateral_error=case.publish_lateral_error)
         if scenario.name == "dlc":  # the ISO course's lane widths follow the car's width
             scenario = get_scenario(case.scenario, vehicle_width_m=params.vehicle.width_m, **overrides)
-        return scenario, settings_from_config(config_path, seed=case.seed, model=case.dynamics, params=params)
+        settings = settings_from_config(config_path, seed=case.seed, model=case.dynamics, params=params)
+        return scenario, replace(settings, stop_off_road_m=case.stop_off_road_m)
     defaults = SimParams()
     params = replace(defaults,
                      ecu=replace(defaults.ecu if isinstance(defaults.ecu, EcuParams) else EcuParams(),
@@ -167,7 +170,7 @@ def sim_inputs(case: Case, config_path: Path):
                      planner=replace(defaults.planner if isinstance(defaults.planner, PlannerParams)
                                      else PlannerParams(), lookahead_gain_s=case.lookahead_gain_s))
     settings = settings_from_config(config_path, seed=case.seed, model=case.dynamics, params=params)
-    return scenario, settings
+    return scenario, replace(settings, stop_off_road_m=case.stop_off_road_m)
 
 
 def run_variant(case: Case, variant: Variant, config_path: Path,

@@ -39,6 +39,9 @@ class SimSettings:
     shared_bus: bool = False                      # planner and ECU on one bus (distinct command IDs)
     config_path: Path | None = None               # gateway config these came from (default gateway)
     max_duration_s: float | None = None           # overrides the scenario's limit
+    # End the run once the car is this far off the path (m): it has left the road, and on a car the
+    # safety driver takes over there; None drives on to the scenario's end or time limit.
+    stop_off_road_m: float | None = None
 
 
 class Recorder:
@@ -90,6 +93,8 @@ class Plant:
         self.recorder = Recorder()
         self.max_duration = settings.max_duration_s or scenario.max_duration_s
         self.completed = False
+        self.left_road = False            # stopped because |lateral error| > settings.stop_off_road_m
+        self._stop_off_road_m = settings.stop_off_road_m
         self.frames_to_ecu = 0
         self._cmd_id = self.codec.command_out.frame_id
         self._cmd_decode = self.codec.command_out.decode
@@ -147,10 +152,12 @@ class Plant:
         self._record()
         if self.s >= self.scenario.end_s:
             self.completed = True
+        elif self._stop_off_road_m is not None and abs(self.lateral_error) > self._stop_off_road_m:
+            self.left_road = True
 
     @property
     def finished(self) -> bool:
-        return self.completed or self.now >= self.max_duration - 1e-9
+        return self.completed or self.left_road or self.now >= self.max_duration - 1e-9
 
     def _update_path_state(self) -> None:
         o = self.vehicle.out
