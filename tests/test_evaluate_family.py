@@ -57,9 +57,12 @@ def test_covering_design_covers_every_combination_at_each_rate_and_delay():
     combos = design.combinations(ax)
     full = design.full_design(ax)
     assert len(full) == len(combos) * 2 * len(ax["rates"]) * len(design.DELAYS_S)
-    # three plants per combination (two scenarios each), plus the paper-like DLC where the square missed it
+    # three plants per combination (the DLC and one or two more), plus the paper-like DLC where the square missed it
     assert sum(len(sc) > 1 for _, sc in rows) == 3 * len(combos)
-    assert all(len(sc) in (1, 2) for _, sc in rows)
+    assert all(len(sc) in (1, 2, 3) and sc[0] == "dlc" for _, sc in rows)
+    # the DLC at both settings of every combination (the own-best setting's figure includes the paper's manoeuvre)
+    assert {(p.vehicle, p.actuator, p.planner, p.setting_kind) for p, _ in rows} == \
+        {(*c, kind) for c in combos for kind in design.SETTING_KINDS}
     assert len(rows) <= 4 * len(combos)
     # all nine rate × delay pairs occur once there are at least three combinations
     if len(combos) >= 3:
@@ -67,6 +70,9 @@ def test_covering_design_covers_every_combination_at_each_rate_and_delay():
     # a design without the DLC at the paper's point is refused
     broken = [(p, sc) for p, sc in rows if not any(design.is_paper_like(p, s) for s in sc)]
     assert design.check_coverage(broken, ax)
+    # ... and so is one whose own-best plants skip the DLC
+    no_best_dlc = [(p, sc if p.setting_kind == "rule" else tuple(s for s in sc if s != "dlc")) for p, sc in rows]
+    assert any("DLC at the best setting" in m for m in design.check_coverage(no_best_dlc, ax))
 
 
 def _full_gain_config():

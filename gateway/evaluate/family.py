@@ -118,10 +118,7 @@ def summarize_family(rows: list[dict]) -> dict:
     for g, rs in sorted(groups.items()):
         mine = [r for r in rs if r["setting_kind"] == "best"]
         if mine:
-            best[g] = {"cases": len(mine),
-                       "mean_max_e_improvement_pct": float(np.mean([r["max_e_improvement_pct"] for r in mine])),
-                       "mean_rms_rate_improvement_pct": float(np.mean([r["rms_rate_improvement_pct"] for r in mine])),
-                       "share_better": sum(r["verdict"] == "better" for r in mine) / len(mine)}
+            best[g] = {**_means(mine), "dlc": _means([r for r in mine if r["scenario"] == "dlc"])}
     paper = [r for r in rows if r["paper_like"]]
     paper_ok: dict[str, dict] = {}
     for g in sorted(groups):
@@ -134,6 +131,17 @@ def summarize_family(rows: list[dict]) -> dict:
             and r["verdict"] == "diverged"]
     return {"counts": counts, "own_best_setting": best, "paper_like": paper_ok,
             "diverged_where_original_completes": len(lost)}
+
+
+def _means(rows: list[dict]) -> dict:
+    """Cases, mean improvements and the share better of some rows (None where there are none)."""
+    n = len(rows)
+    if not n:
+        return {"cases": 0, "mean_max_e_improvement_pct": None, "mean_rms_rate_improvement_pct": None,
+                "share_better": None}
+    return {"cases": n, "mean_max_e_improvement_pct": float(np.mean([r["max_e_improvement_pct"] for r in rows])),
+            "mean_rms_rate_improvement_pct": float(np.mean([r["rms_rate_improvement_pct"] for r in rows])),
+            "share_better": sum(r["verdict"] == "better" for r in rows) / n}
 
 
 def _group(r: dict) -> str:
@@ -173,10 +181,12 @@ def render(data: dict) -> str:
         *[f"| {g} | " + " | ".join(str(c[v]) for v in VERDICTS) + " |" for g, c in s["counts"].items()], "",
         f"Runs that left the road where the original completed: {s['diverged_where_original_completes']}.", "",
         "## At each planner's own best setting (chosen on tuning seeds)", "",
-        "| gateway | cases | mean max e [%] | mean RMS sw-rate [%] | share better |", "| --- | --- | --- | --- | --- |",
-        *[f"| {g} | {b['cases']} | {b['mean_max_e_improvement_pct']:+.1f} | "
-          f"{b['mean_rms_rate_improvement_pct']:+.1f} | {b['share_better']:.0%} |"
-          for g, b in s["own_best_setting"].items()], "",
+        "| gateway | scenarios | cases | mean max e [%] | mean RMS sw-rate [%] | share better |",
+        "| --- | --- | --- | --- | --- | --- |",
+        *[f"| {g} | {what} | {b['cases']} | {b['mean_max_e_improvement_pct']:+.2f} | "
+          f"{b['mean_rms_rate_improvement_pct']:+.2f} | {b['share_better']:.0%} |"
+          for g, best in s["own_best_setting"].items()
+          for what, b in (("all", best), ("DLC only", best.get("dlc"))) if b and b["cases"]], "",
         f"## Paper-like DLC cases (rule's setting, 30 km/h, τ 0.2 s, 20 Hz); paper: +{PAPER_MAX_ERROR_IMPROVEMENT_PCT} % "
         f"max e, +{PAPER_OSCILLATION_IMPROVEMENT_PCT} % RMS rate", "",
         *[f"- {g}: cars meeting both paper figures: {v['vehicles_meeting_paper'] or 'none'} (of {v['cases']} cases)"

@@ -10,9 +10,12 @@ The full product is hours of CPU. The default covering design keeps what a revie
 every vehicle × actuator × planner combination at each command rate and at each delay at least once
 (three plants per combination, rate and delay paired in a Latin square that rotates with the
 combination, so all nine rate × delay pairs occur; the two settings alternate), every scenario on
-every combination (each plant drives one of two scenario pairs, DLC + road 21 or U-turn + road 22,
-alternating, so each combination drives all four), and every paper-like DLC case: each combination
-at 20 Hz, τ = 0.2 s, the rule's setting, 30 km/h.
+every combination (each plant drives the DLC and one of two sets, road 21 or U-turn + road 22,
+alternating, so each combination drives all four; the DLC on every plant, because it is the paper's
+manoeuvre and the one that shows what the correction does at a planner's own best setting: with the
+DLC on half the plants, the own-best plants at τ = 0.2 s drove only the U-turn and road 22, where
+the correction moves max error by ±0.4 %), and every paper-like DLC case: each combination at 20 Hz,
+τ = 0.2 s, the rule's setting, 30 km/h.
 """
 
 from __future__ import annotations
@@ -35,8 +38,8 @@ HELDOUT_ROADS = protocol.HELDOUT_ROAD_SEEDS[:2]
 # full 180 s roads of `evaluate drives` would be two thirds of the campaign's CPU.
 ROAD_DURATION_S = 60.0
 SCENARIOS = ("dlc", "uturn", *(f"road{r}" for r in HELDOUT_ROADS))
-# The covering design's two scenario pairs (each plant drives one; each combination both).
-SCENARIO_PAIRS = (("dlc", SCENARIOS[2]), ("uturn", SCENARIOS[3]))
+# The covering design's two scenario sets (each plant drives one; each combination both).
+SCENARIO_SETS = (("dlc", SCENARIOS[2]), ("dlc", "uturn", SCENARIOS[3]))
 # The paper's case, per combination.
 PAPER_RATE_HZ = 20.0
 PAPER_DELAY_S = 0.2
@@ -95,7 +98,7 @@ def covering_design(ax: dict) -> list[tuple[Plant, tuple[str, ...]]]:
             delay = delays[(i + j) % len(delays)]
             kind = SETTING_KINDS[(i + j) % len(SETTING_KINDS)]
             plants.append(Plant(v, a, p, kind, rate, delay))
-        out += [(plant, SCENARIO_PAIRS[(i + j) % len(SCENARIO_PAIRS)]) for j, plant in enumerate(plants)]
+        out += [(plant, SCENARIO_SETS[(i + j) % len(SCENARIO_SETS)]) for j, plant in enumerate(plants)]
         paper = Plant(v, a, p, "rule", PAPER_RATE_HZ, PAPER_DELAY_S)
         if paper not in plants:
             out.append((paper, ("dlc",)))
@@ -143,7 +146,8 @@ def is_paper_like(plant: Plant, scenario: str) -> bool:
 
 
 def check_coverage(design: list[tuple[Plant, tuple[str, ...]]], ax: dict) -> list[str]:
-    """What a covering design misses (empty = every combination at each rate and each delay, and the DLC)."""
+    """What a covering design misses (empty = every combination at each rate and each delay, the
+    paper-like DLC, and the DLC at each setting)."""
     missing = []
     for (v, a, p) in combinations(ax):
         mine = [pl for pl, sc in design if (pl.vehicle, pl.actuator, pl.planner) == (v, a, p) and len(sc) > 1]
@@ -158,4 +162,8 @@ def check_coverage(design: list[tuple[Plant, tuple[str, ...]]], ax: dict) -> lis
         if not any(is_paper_like(pl, s) for pl, sc in design for s in sc
                    if (pl.vehicle, pl.actuator, pl.planner) == (v, a, p)):
             missing.append(f"{v}/{a}/{p} paper-like DLC")
+        for kind in SETTING_KINDS:
+            if not any(pl.setting_kind == kind and "dlc" in sc for pl, sc in design
+                       if (pl.vehicle, pl.actuator, pl.planner) == (v, a, p)):
+                missing.append(f"{v}/{a}/{p} DLC at the {kind} setting")
     return missing
