@@ -253,3 +253,44 @@ def test_calibration_drives_are_reused_only_while_their_inputs_match(tmp_path):
     logs[-1].write_bytes(b"drive")
     source.write_text(DEFAULT_CONFIG.read_text() + "\n# another car\n")
     assert not fg.drives_recorded(task, folder)
+
+
+def _row(scenario: str, kind: str, max_e_pct: float, rate_pct: float, verdict_: str) -> dict:
+    return {"gateway": "shipped", "lateral_error_published": False, "setting_kind": kind, "scenario": scenario,
+            "vehicle": "mkz", "paper_like": False, "max_e_improvement_pct": max_e_pct,
+            "rms_rate_improvement_pct": rate_pct, "verdict": verdict_,
+            "original": {"completed": True, "max_abs_e_m": 0.3}}
+
+
+def test_own_best_figures_are_given_over_all_cases_and_over_the_dlc_alone():
+    from dbw_gateway.evaluate.family import render, summarize_family
+
+    rows = [_row("dlc", "best", 10.0, 4.0, "better"), _row("uturn", "best", -0.4, 0.2, "same"),
+            _row("road22", "best", 0.0, 0.0, "inactive"), _row("dlc", "rule", 50.0, 20.0, "better")]
+    best = summarize_family(rows)["own_best_setting"]["shipped, lateral error not published"]
+    assert best["cases"] == 3 and best["mean_max_e_improvement_pct"] == pytest.approx(3.2)
+    assert best["share_better"] == pytest.approx(1 / 3)
+    assert best["dlc"] == {"cases": 1, "mean_max_e_improvement_pct": 10.0, "mean_rms_rate_improvement_pct": 4.0,
+                           "share_better": 1.0}
+    no_dlc = summarize_family(rows[1:3])["own_best_setting"]["shipped, lateral error not published"]
+    assert no_dlc["dlc"]["cases"] == 0 and no_dlc["dlc"]["mean_max_e_improvement_pct"] is None
+    protocol_ = {"design": "covering", "cases": 3, "plants": 1, "vehicles": ["mkz"], "actuators": ["delay"],
+                 "planners": ["pure_pursuit"], "settings": {}, "rates_hz": [20.0], "delays_s": [0.2],
+                 "scenarios": ["dlc"], "seeds": [1], "gateways": ["shipped"], "lateral_error": [False],
+                 "warmup": {"road_seed": 41, "max_s": 300.0}, "runtime_s": 1.0, "jobs": 1}
+    text = render({"summary": summarize_family(rows[1:3]), "protocol": protocol_, "cases": []})
+    assert "| all | 2 | -0.20 | +0.10 | 0% |" in text and "DLC only" not in text
+
+
+def test_every_family_run_stops_where_the_car_leaves_the_road():
+    from dbw_gateway.evaluate.runner import sim_inputs
+    from dbw_gateway.evaluate.verdict import DIVERGED_MAX_ERROR_M
+    from dbw_gateway.evaluate.warmup import Warmup
+
+    ax = design.axes()
+    plant = design.covering_design(ax)[0][0]
+    for scenario in design.SCENARIOS:
+        case = design.scenario_case(plant, scenario, 1, False)
+        for c in (case, Warmup().case_for(case)):          # the warm-up drive too
+            assert sim_inputs(c, DEFAULT_CONFIG)[1].stop_off_road_m == DIVERGED_MAX_ERROR_M
+    assert sim_inputs(Case(), DEFAULT_CONFIG)[1].stop_off_road_m is None    # other campaigns drive on

@@ -120,7 +120,7 @@ def scenario_case(plant: Plant, scenario: str, seed: int, publish_lateral_error:
 
     Every family run (and the warm-up before it) ends where the car leaves the road: that run is
     `diverged` whatever follows, a safety driver would take over there, and driving on off the road
-    was a third of the campaign's CPU (the U-turn at 30 m off the path, the gateway judging it)."""
+    was half the CPU on the plants that diverge (docs/evaluation.md)."""
     # pure pursuit's setting is its look-ahead gain (Case.lookahead_gain_s); others carry `setting`
     setting = None if plant.planner == "pure_pursuit" else plant.setting
     common: dict[str, Any] = dict(vehicle=plant.vehicle, actuator=plant.actuator, planner=plant.planner, setting=setting,
