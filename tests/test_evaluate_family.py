@@ -255,18 +255,22 @@ def test_calibration_drives_are_reused_only_while_their_inputs_match(tmp_path):
     assert not fg.drives_recorded(task, folder)
 
 
-def _row(scenario: str, kind: str, max_e_pct: float, rate_pct: float, verdict_: str) -> dict:
+def _row(scenario: str, kind: str, max_e_pct: float, rate_pct: float, verdict_: str, **warm) -> dict:
     return {"gateway": "shipped", "lateral_error_published": False, "setting_kind": kind, "scenario": scenario,
-            "vehicle": "mkz", "paper_like": False, "max_e_improvement_pct": max_e_pct,
+            "vehicle": "mkz", "actuator": "delay", "planner": "pure_pursuit", "setting": 0.5 if kind == "best" else 0.35,
+            "rate_hz": 20.0, "delay_s": 0.2, "seed": 1, "paper_like": False, "max_e_improvement_pct": max_e_pct,
             "rms_rate_improvement_pct": rate_pct, "verdict": verdict_,
-            "original": {"completed": True, "max_abs_e_m": 0.3}}
+            "original": {"completed": True, "max_abs_e_m": 0.3}, **warm}
 
 
 def test_own_best_figures_are_given_over_all_cases_and_over_the_dlc_alone():
     from dbw_gateway.evaluate.family import render, summarize_family
 
     rows = [_row("dlc", "best", 10.0, 4.0, "better"), _row("uturn", "best", -0.4, 0.2, "same"),
-            _row("road22", "best", 0.0, 0.0, "inactive"), _row("dlc", "rule", 50.0, 20.0, "better")]
+            _row("road22", "best", 0.0, 0.0, "inactive"),
+            _row("dlc", "rule", 50.0, 20.0, "better", warmup_left_road=True, warmup_off_road_by_gateway=True)]
+    warmups = summarize_family(rows)["warmups_off_road"]["shipped, lateral error not published"]
+    assert warmups == {"drives": 2, "left_road": 1, "left_road_by_gateway": 1}     # one warm-up per plant
     best = summarize_family(rows)["own_best_setting"]["shipped, lateral error not published"]
     assert best["cases"] == 3 and best["mean_max_e_improvement_pct"] == pytest.approx(3.2)
     assert best["share_better"] == pytest.approx(1 / 3)
@@ -280,6 +284,25 @@ def test_own_best_figures_are_given_over_all_cases_and_over_the_dlc_alone():
                  "warmup": {"road_seed": 41, "max_s": 300.0}, "runtime_s": 1.0, "jobs": 1}
     text = render({"summary": summarize_family(rows[1:3]), "protocol": protocol_, "cases": []})
     assert "| all | 2 | -0.20 | +0.10 | 0% |" in text and "DLC only" not in text
+    assert "0 of 1, 0 of them where the planner alone" in text
+
+
+def test_a_warm_up_off_the_road_is_the_gateways_only_where_the_planner_alone_stayed_on_or_left_later():
+    from types import SimpleNamespace
+
+    from dbw_gateway.evaluate.family import _warmup_fields
+
+    def original(left: bool, duration: float):
+        return SimpleNamespace(result=SimpleNamespace(left_road=left, duration_s=duration))
+
+    left = {"left_road": True, "duration_s": 120.0, "g_max": 1.0}
+    assert _warmup_fields(left, original(False, 300.0))["warmup_off_road_by_gateway"] is True
+    assert _warmup_fields(left, original(True, 150.0))["warmup_off_road_by_gateway"] is True     # earlier
+    assert _warmup_fields(left, original(True, 120.0))["warmup_off_road_by_gateway"] is False    # the same drive
+    assert _warmup_fields(left, original(True, 90.0))["warmup_off_road_by_gateway"] is False     # kept on longer
+    on = {"left_road": False, "duration_s": 300.0, "g_max": 1.0}
+    assert _warmup_fields(on, original(True, 90.0))["warmup_off_road_by_gateway"] is False
+    assert _warmup_fields(left, None)["warmup_off_road_by_gateway"] is None
 
 
 def test_every_family_run_stops_where_the_car_leaves_the_road():

@@ -214,7 +214,7 @@ def test_a_car_that_leaves_the_road_stops_there_when_asked():
     stopped = run_lockstep(scenario, SimSettings(seed=0, planner_enable=False, max_duration_s=30.0,
                                                  stop_off_road_m=2.0))
     assert np.max(np.abs(kept_on.lateral_error)) > 5.0
-    assert not stopped.completed
+    assert not stopped.completed and stopped.left_road and not kept_on.left_road
     assert abs(stopped.lateral_error[-1]) > 2.0 >= np.max(np.abs(stopped.lateral_error[:-1]))
     n = len(stopped.t)
     assert n < len(kept_on.t)

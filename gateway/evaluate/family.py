@@ -53,8 +53,9 @@ def _plant_of(case: Case) -> design.Plant:
 
 def build(design_rows, seeds, gateways, lateral_flags, configs, calibrations, model_path: Path,
           calibrated_delays, warm: Warmup) -> list[Task]:
-    """The campaign's tasks: originals (one per case, no lateral error: pass-through does not read it),
-    then per plant, seed, gateway and lateral-error flag one task: one warm-up, then every scenario."""
+    """The campaign's tasks: originals (one per case, no lateral error: pass-through does not read it,
+    and one on the warm-up road), then per plant, seed, gateway and lateral-error flag one task: one
+    warm-up, then every scenario."""
     tasks: list[Task] = []
     for plant, scenarios in design_rows:
         for seed in seeds:
@@ -62,6 +63,9 @@ def build(design_rows, seeds, gateways, lateral_flags, configs, calibrations, mo
             for scenario in scenarios:
                 tasks.append(Task((design.scenario_case(plant, scenario, seed, False),), original,
                                   str(original.config_path), False))
+            # the warm-up road in pass-through: where the planner alone leaves it, if it does
+            tasks.append(Task((warm.case_for(design.scenario_case(plant, scenarios[0], seed, False)),), original,
+                              str(original.config_path), False))
             for gateway in gateways:
                 if gateway == "calibrated" and (plant.delay_s not in calibrated_delays
                                                 or calibrations[plant.calibration_key]["failed"]):
@@ -78,8 +82,8 @@ def build(design_rows, seeds, gateways, lateral_flags, configs, calibrations, mo
     return tasks
 
 
-def case_row(out: RunOutcome, original: RunOutcome) -> dict:
-    """One object of summary.json: the case, the figures, the verdict."""
+def case_row(out: RunOutcome, original: RunOutcome, original_warmup: RunOutcome | None = None) -> dict:
+    """One object of summary.json: the case, the figures, the verdict, and how its warm-up ended."""
     c, m, b = out.case, out.metrics, original.metrics
     plant = _plant_of(c)
     v = verdict(base_max_e_m=b.max_abs_lateral_error_m, base_rate=b.rms_sw_rate_rad_s,
@@ -104,8 +108,29 @@ def case_row(out: RunOutcome, original: RunOutcome) -> dict:
         "rms_rate_improvement_pct": improvement_pct(b.rms_sw_rate_rad_s, m.rms_sw_rate_rad_s),
         "g_final": adaptation.get("g"), "g_reason": adaptation.get("reason"),
         "g_after_warmup": warm.get("g_final"), "warmup_s": warm.get("duration_s"),
+        **_warmup_fields(warm, original_warmup),
         "verdict": v,
     }
+
+
+# A warm-up that left the road less than this before the pass-through one did (or where that one
+# stayed on) counts as the gateway's (one planner period of slack against the same-time departure).
+WARMUP_DEPARTURE_SLACK_S = 0.1
+
+
+def _warmup_fields(warm: dict, original: RunOutcome | None) -> dict:
+    """Whether the warm-up left the road, and whether the gateway did it: it left the road where the
+    pass-through warm-up (the same road, plant and noise seed, the planner alone) stayed on it, or
+    earlier. Until g first leaves 0 the two drives are the same drive (pass-through is exact)."""
+    left = bool(warm.get("left_road", False))
+    if original is None:
+        return {"warmup_left_road": left, "warmup_g_max": warm.get("g_max"), "original_warmup_left_road": None,
+                "warmup_off_road_by_gateway": None}
+    base_left = bool(original.result.left_road)
+    by_gateway = left and (not base_left or float(warm["duration_s"]) < float(original.result.duration_s)
+                           - WARMUP_DEPARTURE_SLACK_S)
+    return {"warmup_left_road": left, "warmup_g_max": warm.get("g_max"), "original_warmup_left_road": base_left,
+            "original_warmup_s": float(original.result.duration_s), "warmup_off_road_by_gateway": by_gateway}
 
 
 def summarize_family(rows: list[dict]) -> dict:
@@ -129,8 +154,15 @@ def summarize_family(rows: list[dict]) -> dict:
         paper_ok[g] = {"vehicles_meeting_paper": good, "cases": len(mine)}
     lost = [r for r in rows if r["original"]["completed"] and r["original"]["max_abs_e_m"] <= 2.0
             and r["verdict"] == "diverged"]
+    warmups: dict[str, dict] = {}
+    for g, rs in sorted(groups.items()):
+        # one warm-up per plant (rows of one plant share it)
+        drives = {(r["vehicle"], r["actuator"], r["planner"], r["setting"], r["rate_hz"], r["delay_s"], r["seed"]): r
+                  for r in rs}.values()
+        warmups[g] = {"drives": len(drives), "left_road": sum(bool(r.get("warmup_left_road")) for r in drives),
+                      "left_road_by_gateway": sum(bool(r.get("warmup_off_road_by_gateway")) for r in drives)}
     return {"counts": counts, "own_best_setting": best, "paper_like": paper_ok,
-            "diverged_where_original_completes": len(lost)}
+            "diverged_where_original_completes": len(lost), "warmups_off_road": warmups}
 
 
 def _means(rows: list[dict]) -> dict:
@@ -180,6 +212,10 @@ def render(data: dict) -> str:
         "| gateway | " + " | ".join(VERDICTS) + " |", "| --- | " + " | ".join("---" for _ in VERDICTS) + " |",
         *[f"| {g} | " + " | ".join(str(c[v]) for v in VERDICTS) + " |" for g, c in s["counts"].items()], "",
         f"Runs that left the road where the original completed: {s['diverged_where_original_completes']}.", "",
+        "Warm-up drives that left the road (the drive ends there): "
+        + "; ".join(f"{g}: {w['left_road']} of {w['drives']}, {w['left_road_by_gateway']} of them where the "
+                    f"planner alone stayed on the road or left it later"
+                    for g, w in s.get("warmups_off_road", {}).items()) + ".", "",
         "## At each planner's own best setting (chosen on tuning seeds)", "",
         "| gateway | scenarios | cases | mean max e [%] | mean RMS sw-rate [%] | share better |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -341,8 +377,13 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
     originals = {o.case: o for o in outcomes if o.variant == ORIGINAL}
     from dataclasses import replace
 
-    cases = [case_row(o, originals[replace(o.case, publish_lateral_error=False)])
-             for o in outcomes if o.variant != ORIGINAL]
+    warm = warmup or Warmup()
+    cases = []
+    for o in outcomes:
+        if o.variant == ORIGINAL:
+            continue
+        base_case = replace(o.case, publish_lateral_error=False)
+        cases.append(case_row(o, originals[base_case], originals.get(warm.case_for(base_case))))
     runtime = time.perf_counter() - started
     data = {
         "protocol": {"design": "full" if full else "covering", "plants": len(rows_design), "cases": len(cases),

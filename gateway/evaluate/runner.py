@@ -41,6 +41,8 @@ class Case:
     duration_s: float | None = None      # a generated road's length in time (rich); None = its default
     # End the run where the car leaves the road, |lateral error| above this (m); None drives on.
     stop_off_road_m: float | None = None
+    # End the run after this much simulated time at the latest (s); None: the scenario's own limit.
+    max_duration_s: float | None = None
 
     @property
     def family(self) -> bool:
@@ -162,7 +164,7 @@ def sim_inputs(case: Case, config_path: Path):
         if scenario.name == "dlc":  # the ISO course's lane widths follow the car's width
             scenario = get_scenario(case.scenario, vehicle_width_m=params.vehicle.width_m, **overrides)
         settings = settings_from_config(config_path, seed=case.seed, model=case.dynamics, params=params)
-        return scenario, replace(settings, stop_off_road_m=case.stop_off_road_m)
+        return scenario, _limits(case, scenario, settings)
     defaults = SimParams()
     params = replace(defaults,
                      ecu=replace(defaults.ecu if isinstance(defaults.ecu, EcuParams) else EcuParams(),
@@ -170,7 +172,15 @@ def sim_inputs(case: Case, config_path: Path):
                      planner=replace(defaults.planner if isinstance(defaults.planner, PlannerParams)
                                      else PlannerParams(), lookahead_gain_s=case.lookahead_gain_s))
     settings = settings_from_config(config_path, seed=case.seed, model=case.dynamics, params=params)
-    return scenario, replace(settings, stop_off_road_m=case.stop_off_road_m)
+    return scenario, _limits(case, scenario, settings)
+
+
+def _limits(case: Case, scenario, settings):
+    """The case's own end conditions on top of the scenario's: off the road, at most so long."""
+    settings = replace(settings, stop_off_road_m=case.stop_off_road_m)
+    if case.max_duration_s is not None:
+        settings = replace(settings, max_duration_s=min(scenario.max_duration_s, case.max_duration_s))
+    return settings
 
 
 def run_variant(case: Case, variant: Variant, config_path: Path,

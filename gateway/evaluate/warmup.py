@@ -58,9 +58,10 @@ class Warmup:
     seed_offset: int = WARMUP_SEED_OFFSET
 
     def case_for(self, case: Case) -> Case:
-        """The warm-up drive before `case`: same car, actuator, planner, setting, rate, delay."""
+        """The warm-up drive before `case`: same car, actuator, planner, setting, rate, delay; at most
+        `MAX_WARMUP_S` of driving."""
         return replace(case, scenario="rich", speed_kmh=None, road_seed=self.road_seed,
-                       duration_s=self.duration_s, seed=case.seed + self.seed_offset)
+                       duration_s=self.duration_s, seed=case.seed + self.seed_offset, max_duration_s=MAX_WARMUP_S)
 
 
 def _find_adaptation(core: Any) -> Any | None:
@@ -120,8 +121,6 @@ def _drive(case: Case, config: GatewayConfig, config_path: Path, wiring, offset:
                            clock=_OffsetClock(clock, offset), wiring=wiring)
 
     scenario, settings = sim_inputs(case, config_path)
-    if scenario.max_duration_s > MAX_WARMUP_S and case.scenario == "rich" and case.road_seed == WARMUP_ROAD_SEED:
-        settings = replace(settings, max_duration_s=MAX_WARMUP_S)
     result = run_lockstep(scenario, settings, gateway_factory=factory)
     return result, collector.records
 
@@ -132,12 +131,15 @@ def _build_wiring(config: GatewayConfig):
     return build_wiring(config)
 
 
-def warmup_summary(records: list[dict], duration_s: float, completed: bool, state: dict) -> dict:
-    """What the report keeps of a warm-up drive: its length, g over time (thinned) and the final g."""
+def warmup_summary(records: list[dict], duration_s: float, completed: bool, state: dict,
+                   left_road: bool = False) -> dict:
+    """What the report keeps of a warm-up drive: its length, whether it ended off the road, g over time
+    (thinned), its largest and its final value."""
     g = g_series(records)
     t = [float(r["t"]) for r in records]
     step = max(1, len(g) // 400)
-    return {"duration_s": duration_s, "completed": completed, "t": t[::step], "g": g[::step],
+    return {"duration_s": duration_s, "completed": completed, "left_road": left_road,
+            "g_max": max(g, default=0.0), "t": t[::step], "g": g[::step],
             "g_final": state["g"], "g_reason": state["reason"], "adaptation_present": state["present"],
             "applied_share": applied_share(records)}
 
@@ -150,7 +152,8 @@ def run_with_warmup(case: Case, variant: Variant, config_path: Path, *, base: Ga
     wiring = _build_wiring(config)
     w_result, w_records = _drive(warmup.case_for(case), config, config_path, wiring, 0.0)
     state = adaptation_state(wiring.core)
-    summary = warmup_summary(w_records, float(w_result.duration_s), bool(w_result.completed), state)
+    summary = warmup_summary(w_records, float(w_result.duration_s), bool(w_result.completed), state,
+                             w_result.left_road)
     offset = (float(w_result.t[-1]) if len(w_result.t) else 0.0) + DRIVE_GAP_S
     result, records = _drive(case, config, config_path, wiring, offset)
     return RunOutcome(case=case, variant=variant.name, result=result, records=records,
@@ -171,7 +174,7 @@ def run_after_warmup(cases: list[Case], variant: Variant, config_path: Path, *, 
     wiring = _build_wiring(config)
     w_result, w_records = _drive(warm_case, config, config_path, wiring, 0.0)
     summary = warmup_summary(w_records, float(w_result.duration_s), bool(w_result.completed),
-                             adaptation_state(wiring.core))
+                             adaptation_state(wiring.core), w_result.left_road)
     offset = (float(w_result.t[-1]) if len(w_result.t) else 0.0) + DRIVE_GAP_S
     outcomes: list[RunOutcome] = []
     for case in cases:
@@ -209,6 +212,7 @@ class Thin:
     def __init__(self, result) -> None:
         self.completed = result.completed
         self.duration_s = result.duration_s
+        self.left_road = result.left_road
 
 
 def _thin(out: RunOutcome, keep_series: bool) -> RunOutcome:

@@ -135,6 +135,12 @@ class SimResult:
         return float(self.t[-1] - self.t[0])
 
     @property
+    def left_road(self) -> bool:
+        """The run was ended because the car left the road (`SimSettings.stop_off_road_m`)."""
+        stop = self.settings.stop_off_road_m
+        return stop is not None and len(self.lateral_error) > 0 and abs(float(self.lateral_error[-1])) > stop
+
+    @property
     def realtime_factor(self) -> float:
         return self.duration_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
