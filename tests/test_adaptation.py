@@ -100,6 +100,14 @@ def test_partial_explanation_gives_a_partial_gain():
     assert adapt.gain == pytest.approx(0.6, abs=0.12)
 
 
+def test_a_delay_that_explains_under_half_of_the_error_is_not_worth_a_correction():
+    # g* ≈ 0.35: the most a correction could remove (S·g*²) is within one manoeuvre's scatter.
+    adapt = GainAdaptation(AdaptationSettings(step=1.0))
+    _drive(adapt, 64.0, 0.35)
+    assert adapt.g_star == pytest.approx(0.35, abs=0.1) and adapt.gain == 0.0
+    assert "too little" in adapt.reason
+
+
 def test_too_little_excitation_decides_nothing():
     adapt = GainAdaptation()
     n = int(40 / T)
