@@ -232,3 +232,32 @@ def test_reports_carry_the_dbc_scaling_and_rates(dlc_run):
     assert np.median(speed.value) == pytest.approx(30 / 3.6, abs=0.01)
     assert np.median(np.diff(decoded.series["yaw_rate"].t)) == pytest.approx(0.01)     # 100 Hz
     assert np.median(np.diff(decoded.series["accel_lat"].t)) == pytest.approx(0.02)
+
+
+def test_a_simulator_frame_copies_as_python_can_copies_a_message():
+    """The virtual bus deep-copies each frame per receiver: SimFrame's copy equals can.Message's."""
+    import copy
+
+    import can
+
+    from dbw_gateway.sim.frames import SimFrame
+
+    fields = dict(timestamp=12.5, arbitration_id=0x1234, is_extended_id=True, channel="dbw-vehicle", dlc=8,
+                  data=bytearray(b"\x01\x02\x03\x04\xfe\xff\x00\x80"), is_rx=False, is_fd=False)
+    frame, message = SimFrame(**fields), can.Message(**fields)
+    ours, theirs = copy.deepcopy(frame), copy.deepcopy(message)
+    assert type(ours) is SimFrame
+    assert ours.equals(theirs, timestamp_delta=None, check_channel=True, check_direction=True)
+    assert ours.timestamp == theirs.timestamp and ours.dlc == theirs.dlc
+    assert ours.data == frame.data and ours.data is not frame.data   # its own payload
+    ours.data[0] = 0xAA
+    assert frame.data[0] == 0x01
+    bus_a = can.Bus(interface="virtual", channel="simframe-copy")
+    bus_b = can.Bus(interface="virtual", channel="simframe-copy")
+    try:
+        bus_a.send(frame)
+        got = bus_b.recv(timeout=1.0)
+        assert type(got) is SimFrame and got.is_rx and got.data == frame.data and got.data is not frame.data
+    finally:
+        bus_a.shutdown()
+        bus_b.shutdown()

@@ -9,8 +9,10 @@ the signal's range first (a real ECU saturates, it does not wrap).
 
 from __future__ import annotations
 
+from copy import deepcopy
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -21,6 +23,26 @@ from ..units import si_factor
 
 REPORT_MESSAGES = ("SteeringReport", "WheelSpeedReport", "AccelReport", "GyroReport")
 PLANNER_STATUS = "PlannerStatus"   # planner → gateway: its own lateral error (optional role)
+
+
+class SimFrame(can.Message):
+    """A simulator frame: a can.Message whose deep copy copies the payload with `bytearray(data)`.
+
+    python-can's virtual bus deep-copies every frame for each receiver. `Message.__deepcopy__` copies
+    the payload with `copy.deepcopy(bytearray)`, which takes copy's generic reduce path: about three
+    quarters of a send, and a seventh of a lockstep run (docs/performance.md). This copy has the same
+    fields and its own payload, as python-can's has, and is a SimFrame again, so the gateway's
+    forwarded copies of the simulator's frames stay cheap too. The gateway builds plain can.Message.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> SimFrame:
+        return SimFrame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                        is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                        is_error_frame=self.is_error_frame, channel=deepcopy(self.channel, memo), dlc=self.dlc,
+                        data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                        bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
 
 
 @dataclass(frozen=True)
@@ -74,7 +96,7 @@ class _MessageCodec:
         return {name: value / specs[name].to_dbc for name, value in raw.items()}
 
     def frame(self, values_si: dict[str, float], timestamp: float) -> can.Message:
-        return can.Message(timestamp=timestamp, arbitration_id=self.frame_id, is_extended_id=self.is_extended,
+        return SimFrame(timestamp=timestamp, arbitration_id=self.frame_id, is_extended_id=self.is_extended,
                            data=self.encode(values_si))
 
 
