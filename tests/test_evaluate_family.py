@@ -136,15 +136,20 @@ def test_one_warmup_then_forked_runs_equal_a_warmup_before_each_run():
                                 base=base, warmup=short)
 
 
-def test_one_family_case_end_to_end(tmp_path):
-    out = tmp_path / "family"
-    proc = subprocess.run(
+def _one_family_case(tmp_path, out, *extra):
+    return subprocess.run(
         [sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--gateways", "shipped", "--limit", "1",
          "--scenarios", "dlc", "--lateral-error", "not-published", "--seeds", str(SEED), "--warmup-s", "20", "--work",
-         str(tmp_path / "work"), "-o", str(out), "--no-progress", "-j", "1"],
+         str(tmp_path / "work"), "-o", str(out), "--no-progress", "-j", "1", *extra],
         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+
+
+def test_one_family_case_end_to_end(tmp_path):
+    out = tmp_path / "family"
+    proc = _one_family_case(tmp_path, out)
     assert proc.returncode == 0, proc.stderr
     data = json.loads((out / "summary.json").read_text())
+    assert data["protocol"]["tasks_from_cache"] == 0 and data["protocol"]["tasks"] == 3   # original, its warm-up, shipped
     (row,) = data["cases"]
     for key in ("vehicle", "actuator", "planner", "setting", "rate_hz", "delay_s", "scenario", "seed", "gateway",
                 "lateral_error_published", "max_abs_e_m", "rms_e_m", "rms_sw_rate_deg_s",
@@ -159,6 +164,18 @@ def test_one_family_case_end_to_end(tmp_path):
     assert sum(data["summary"]["counts"]["shipped, lateral error not published"].values()) == 1
     assert (out / "family.png").stat().st_size > 0
     assert "Verdicts per gateway" in (out / "summary.md").read_text()
+
+    # run again on the same work folder: every task comes from its run cache, the report is the same
+    proc = _one_family_case(tmp_path, tmp_path / "again")
+    assert proc.returncode == 0, proc.stderr
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert again["protocol"]["tasks_from_cache"] == 3
+    assert again["cases"] == data["cases"] and again["summary"] == data["summary"]
+    assert "3 of 3 tasks were finished by an earlier run" in (tmp_path / "again" / "summary.md").read_text()
+    proc = _one_family_case(tmp_path, tmp_path / "fresh", "--fresh")
+    assert proc.returncode == 0, proc.stderr
+    fresh = json.loads((tmp_path / "fresh" / "summary.json").read_text())
+    assert fresh["protocol"]["tasks_from_cache"] == 0 and fresh["cases"] == data["cases"]
 
 
 def test_family_refuses_tuning_seeds(tmp_path):

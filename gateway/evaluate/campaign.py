@@ -104,18 +104,36 @@ def run_campaign(cases: Iterable[Case], variants: Sequence[Variant], config_path
 
 
 def run_tasks(tasks: list[Task], config_path: Path, *, jobs: int | None = None, progress: bool = True,
-              desc: str = "runs", cluster: str | None = None) -> list[RunOutcome]:
-    """Run prepared tasks (e.g. each case with its own variant) and return the outcomes in order."""
+              desc: str = "runs", cluster: str | None = None, cache: Any | None = None) -> list[RunOutcome]:
+    """Run prepared tasks (e.g. each case with its own variant) and return the outcomes in order.
+
+    With a `cache` (run_cache.RunCache), a task finished by an earlier campaign under the same key is
+    taken from it, and every task that runs is stored as soon as its outcomes arrive.
+    """
     total = sum(len(t.cases) for t in tasks)
     bar = _progress(total, desc, progress)
-    outcomes: list[RunOutcome] = []
+    done: dict[int, list[RunOutcome]] = {}
+    keys: dict[int, str] = {}
+    if cache is not None:
+        from .run_cache import task_key
+
+        for i, task in enumerate(tasks):
+            keys[i] = task_key(task)
+            outs = cache.load(keys[i])
+            if outs is not None:
+                done[i] = outs
+                bar.update(len(outs))
+    todo = [i for i in range(len(tasks)) if i not in done]
     try:
-        for outs in map_calls(run_task, tasks, jobs=jobs, cluster=cluster, config_path=str(config_path)):
-            outcomes.extend(outs)
+        for i, outs in zip(todo, map_calls(run_task, [tasks[i] for i in todo], jobs=jobs, cluster=cluster,
+                                           config_path=str(config_path)), strict=True):
+            done[i] = outs
+            if cache is not None:
+                cache.store(keys[i], outs)
             bar.update(len(outs))
     finally:
         bar.close()
-    return outcomes
+    return [outcome for i in range(len(tasks)) for outcome in done[i]]
 
 
 def map_calls(fn: Callable[[Any], Any], items: list[Any], *, jobs: int | None, cluster: str | None,

@@ -52,7 +52,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="headline / sweep / drives / family: the warm-up road's length in time (default the "
                              "protocol's; shorter only for smoke tests: the gain adaptation needs the protocol's)")
     parser.add_argument("--work", type=Path, default=None,
-                        help="family: folder for per-car configs and cached calibrations (default out/family-work)")
+                        help="family: folder for per-car configs, cached calibrations and finished runs (a stopped "
+                             "campaign resumes from it; default out/family-work)")
+    parser.add_argument("--fresh", action="store_true",
+                        help="family: run every task again instead of taking finished ones from --work's run cache")
     parser.add_argument("-j", "--jobs", type=int, default=None, help="worker processes (default: cores)")
     parser.add_argument("--cluster", default=None, metavar="ADDRESS",
                         help="run the campaign on an existing Dask distributed scheduler (e.g. tcp://host:8786) "
@@ -139,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
                           vehicles=_words(args.vehicles), actuators=_words(args.actuators),
                           planners=_words(args.planners), scenarios=_words(args.scenarios),
                           warmup=warmup, rates=_floats(args.rates, "rates"), delays=_floats(args.delays, "delays"),
-                          setting_kinds=_settings(args.settings), tuning=args.tuning)
+                          setting_kinds=_settings(args.settings), tuning=args.tuning,
+                          fresh=args.fresh)
     elif args.what == "settings":
         settings.run_settings(config_path=config_path, base=base, out_dir=out, jobs=args.jobs,
                               progress=not args.no_progress, seeds=_ints(args.seeds, "seeds"),

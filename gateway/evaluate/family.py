@@ -32,6 +32,7 @@ from .report import (
     markdown_table,
     write_json,
 )
+from .run_cache import RunCache
 from .runner import ORIGINAL, Case, RunOutcome, Variant
 from .verdict import INACTIVE_SHARE, RATE_WORSE_PCT, VERDICTS, count, verdict
 from .warmup import Warmup
@@ -202,7 +203,7 @@ def render(data: dict) -> str:
         f"{p['scenarios']}), evaluation seeds {p['seeds']}; gateways {p['gateways']}, each with the planner's "
         f"lateral error published {p['lateral_error']}. Before every compensated run: a warm-up drive "
         f"(road {p['warmup']['road_seed']}, at most {p['warmup']['max_s']:g} s) in the same gateway. "
-        f"Runtime {p['runtime_s'] / 60:.1f} min with {p['jobs']} workers.", "",
+        f"Runtime {p['runtime_s'] / 60:.1f} min with {p['jobs']} workers{_resumed(p)}.", "",
         f"Verdicts: diverged = left the road (max e > 2 m: every run, warm-ups too, ends there, as a safety "
         f"driver would take over; its figures are those of the stretch before) or did not complete; worse = max e more than "
         f"{protocol.MATERIALLY_WORSE_PCT:g} % or raw RMS steering-wheel rate more than {RATE_WORSE_PCT:g} % above "
@@ -281,7 +282,12 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
                full: bool = False, seeds=None, gateways=None, lateral=None, cluster: str | None = None,
                work_dir: Path | None = None, limit: int | None = None, quiet: bool = False,
                vehicles=None, actuators=None, planners=None, scenarios=None, warmup: Warmup | None = None,
-               rates=None, delays=None, setting_kinds=None, tuning: bool = False) -> dict:
+               rates=None, delays=None, setting_kinds=None, tuning: bool = False, fresh: bool = False) -> dict:
+    """Drive the family's design and write its report to `out_dir`.
+
+    The work folder keeps the per-car configs, the calibrations and every finished task (run_cache):
+    a campaign that stops resumes where it stopped; `fresh` runs every task again.
+    """
     started = time.perf_counter()
     if base.model is None:
         raise UserError(f"{config_path}: model: the config names no model to evaluate")
@@ -373,7 +379,9 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
                      f"gateway there): " + "; ".join(f"{k[0]}/{k[1]}/tau {k[2]:g}: {why}" for k, why in failed.items()))
     tasks = build(rows_design, seeds, gateways, lateral, configs, calibrations, base.model.path, calibrated_delays,
                   warmup or Warmup())
-    outcomes = run_tasks(tasks, config_path, jobs=jobs, progress=progress, desc="family", cluster=cluster)
+    cache = None if fresh else RunCache(work / "runs")
+    outcomes = run_tasks(tasks, config_path, jobs=jobs, progress=progress, desc="family", cluster=cluster,
+                         cache=cache)
     originals = {o.case: o for o in outcomes if o.variant == ORIGINAL}
     from dataclasses import replace
 
@@ -398,6 +406,7 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
                      "warmup": {"road_seed": (warmup or Warmup()).road_seed,
                                 "duration_s": (warmup or Warmup()).duration_s, "max_s": 300.0},
                      "jobs": jobs, "cluster": cluster, "runtime_s": runtime, "calibration_s": calib_s,
+                     "tasks": len(tasks), "tasks_from_cache": cache.hits if cache else 0,
                      "calibrations": {f"{k[0]}/{k[1]}/{k[2]:g}": {"tau_s": v["tau_s"], "chosen": v["chosen"],
                                                                  "failed": v["failed"]}
                                       for k, v in calibrations.items()},
@@ -413,6 +422,15 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
     if not quiet:
         print(text[: text.find("## Every case")])
     return data
+
+
+def _resumed(p: dict) -> str:
+    """How much of the campaign an earlier, stopped run of it did (taken from the work folder)."""
+    hits = p.get("tasks_from_cache", 0)
+    if not hits:
+        return ""
+    return (f"; {hits} of {p['tasks']} tasks were finished by an earlier run of this campaign (the work "
+            f"folder's run cache: same code, libraries, configs and models), so this runtime is the rest's")
 
 
 def key_vehicle(cal) -> str:
