@@ -320,6 +320,7 @@ def test_a_warm_up_off_the_road_is_the_gateways_only_where_the_planner_alone_sta
     on = {"left_road": False, "duration_s": 300.0, "g_max": 1.0}
     assert _warmup_fields(on, original(True, 90.0))["warmup_off_road_by_gateway"] is False
     assert _warmup_fields(left, None)["warmup_off_road_by_gateway"] is None
+    assert _warmup_fields(left, None).keys() == _warmup_fields(left, original(True, 90.0)).keys()   # same columns
 
 
 def test_every_family_run_stops_where_the_car_leaves_the_road():

@@ -126,7 +126,7 @@ def _warmup_fields(warm: dict, original: RunOutcome | None) -> dict:
     left = bool(warm.get("left_road", False))
     if original is None:
         return {"warmup_left_road": left, "warmup_g_max": warm.get("g_max"), "original_warmup_left_road": None,
-                "warmup_off_road_by_gateway": None}
+                "original_warmup_s": None, "warmup_off_road_by_gateway": None}
     base_left = bool(original.result.left_road)
     by_gateway = left and (not base_left or float(warm["duration_s"]) < float(original.result.duration_s)
                            - WARMUP_DEPARTURE_SLACK_S)
