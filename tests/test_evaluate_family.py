@@ -335,3 +335,22 @@ def test_every_family_run_stops_where_the_car_leaves_the_road():
         for c in (case, Warmup().case_for(case)):          # the warm-up drive too
             assert sim_inputs(c, DEFAULT_CONFIG)[1].stop_off_road_m == DIVERGED_MAX_ERROR_M
     assert sim_inputs(Case(), DEFAULT_CONFIG)[1].stop_off_road_m is None    # other campaigns drive on
+
+
+def test_paper_figures_over_several_seeds_count_the_cars_that_meet_them_on_every_seed():
+    from dbw_gateway.evaluate.family import _paper_line, summarize_family
+
+    def paper(vehicle, seed, max_e_pct, rate_pct):
+        return {**_row("dlc", "rule", max_e_pct, rate_pct, "better"), "vehicle": vehicle, "seed": seed,
+                "paper_like": True}
+
+    rows = [paper("mkz", 202, 60.0, 30.0), paper("mkz", 203, 58.0, 28.0),
+            paper("escort", 202, 61.0, 27.0), paper("escort", 203, 60.0, 25.0),     # rate missed on 203
+            paper("bmw320i", 202, 40.0, 30.0), paper("bmw320i", 203, 50.0, 30.0)]  # max e missed on 202
+    (v,) = summarize_family(rows)["paper_like"].values()
+    assert v["by_seed"] == {"202": ["escort", "mkz"], "203": ["bmw320i", "mkz"]}
+    assert v["vehicles_meeting_paper_on_every_seed"] == ["mkz"]
+    assert v["vehicles_meeting_paper"] == ["bmw320i", "escort", "mkz"]          # on some seed
+    assert "on every seed: ['mkz'] (of 6 cases; seed 202: ['escort', 'mkz']; seed 203" in _paper_line("g", v)
+    (one,) = summarize_family(rows[::2])["paper_like"].values()
+    assert _paper_line("g", one) == "- g: cars meeting both paper figures: ['escort', 'mkz'] (of 3 cases)"

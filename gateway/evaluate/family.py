@@ -149,10 +149,15 @@ def summarize_family(rows: list[dict]) -> dict:
     paper_ok: dict[str, dict] = {}
     for g in sorted(groups):
         mine = [r for r in paper if _group(r) == g]
-        good = sorted({r["vehicle"] for r in mine
-                       if r["max_e_improvement_pct"] >= PAPER_MAX_ERROR_IMPROVEMENT_PCT
-                       and r["rms_rate_improvement_pct"] >= PAPER_OSCILLATION_IMPROVEMENT_PCT})
-        paper_ok[g] = {"vehicles_meeting_paper": good, "cases": len(mine)}
+        meets = [r for r in mine if r["max_e_improvement_pct"] >= PAPER_MAX_ERROR_IMPROVEMENT_PCT
+                 and r["rms_rate_improvement_pct"] >= PAPER_OSCILLATION_IMPROVEMENT_PCT]
+        # a car meets the paper on a seed where one of its paper-like cases does; over several seeds the
+        # figure that counts is every seed's (any seed's would reward the lucky draw)
+        by_seed = {str(seed): sorted({r["vehicle"] for r in meets if r["seed"] == seed})
+                   for seed in sorted({r["seed"] for r in mine})}
+        every = sorted(set.intersection(*(set(v) for v in by_seed.values()))) if by_seed else []
+        paper_ok[g] = {"vehicles_meeting_paper": sorted({r["vehicle"] for r in meets}), "cases": len(mine),
+                       "by_seed": by_seed, "vehicles_meeting_paper_on_every_seed": every}
     lost = [r for r in rows if r["original"]["completed"] and r["original"]["max_abs_e_m"] <= 2.0
             and r["verdict"] == "diverged"]
     warmups: dict[str, dict] = {}
@@ -226,8 +231,7 @@ def render(data: dict) -> str:
           for what, b in (("all", best), ("DLC only", best.get("dlc"))) if b and b["cases"]], "",
         f"## Paper-like DLC cases (rule's setting, 30 km/h, τ 0.2 s, 20 Hz); paper: +{PAPER_MAX_ERROR_IMPROVEMENT_PCT} % "
         f"max e, +{PAPER_OSCILLATION_IMPROVEMENT_PCT} % RMS rate", "",
-        *[f"- {g}: cars meeting both paper figures: {v['vehicles_meeting_paper'] or 'none'} (of {v['cases']} cases)"
-          for g, v in s["paper_like"].items()], "",
+        *[_paper_line(g, v) for g, v in s["paper_like"].items()], "",
         markdown_table([_table_row(r) for r in data["cases"] if r["paper_like"]], ROW_COLUMNS), "",
         "![family](family.png)", "",
         "## Every case", "", markdown_table([_table_row(r) for r in data["cases"]], ROW_COLUMNS), "",
@@ -235,6 +239,15 @@ def render(data: dict) -> str:
     if p.get("notes"):
         lines[2:2] = ["Notes: " + " ".join(p["notes"]), ""]
     return "\n".join(lines)
+
+
+def _paper_line(group: str, v: dict) -> str:
+    by_seed = v.get("by_seed", {})
+    if len(by_seed) <= 1:
+        return f"- {group}: cars meeting both paper figures: {v['vehicles_meeting_paper'] or 'none'} (of {v['cases']} cases)"
+    seeds = "; ".join(f"seed {seed}: {cars or 'none'}" for seed, cars in by_seed.items())
+    return (f"- {group}: cars meeting both paper figures on every seed: "
+            f"{v['vehicles_meeting_paper_on_every_seed'] or 'none'} (of {v['cases']} cases; {seeds})")
 
 
 def _table_row(r: dict) -> dict:
