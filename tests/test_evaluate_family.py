@@ -172,6 +172,17 @@ def test_one_family_case_end_to_end(tmp_path):
     assert again["protocol"]["tasks_from_cache"] == 3
     assert again["cases"] == data["cases"] and again["summary"] == data["summary"]
     assert "3 of 3 tasks were finished by an earlier run" in (tmp_path / "again" / "summary.md").read_text()
+    # the summary recomputed from the report's own cases: the same summary, nothing driven
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--summarize-only", "-o",
+                           str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    redone = json.loads((out / "summary.json").read_text())
+    assert redone["summary"] == data["summary"] and redone["cases"] == data["cases"]
+    assert "--summarize-only" in " ".join(redone["protocol"]["notes"])
+    assert not (out / "runs").exists() and "Verdicts per gateway" in (out / "summary.md").read_text()
+    proc = subprocess.run([sys.executable, "-m", "dbw_gateway.cli", "evaluate", "family", "--summarize-only", "-o",
+                           str(tmp_path / "nothing")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "summary.json: cannot read it" in proc.stderr and "Traceback" not in proc.stderr
     proc = _one_family_case(tmp_path, tmp_path / "fresh", "--fresh")
     assert proc.returncode == 0, proc.stderr
     fresh = json.loads((tmp_path / "fresh" / "summary.json").read_text())

@@ -54,6 +54,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--work", type=Path, default=None,
                         help="family: folder for per-car configs, cached calibrations and finished runs (a stopped "
                              "campaign resumes from it; default out/family-work)")
+    parser.add_argument("--summarize-only", action="store_true",
+                        help="family: recompute -o's summary.md/json and figure from its summary.json's cases with "
+                             "this version's summary rules; drives nothing")
     parser.add_argument("--fresh", action="store_true",
                         help="family: run every task again instead of taking finished ones from --work's run cache")
     parser.add_argument("-j", "--jobs", type=int, default=None, help="worker processes (default: cores)")
@@ -130,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     elif args.what == "drives":
         drives.run_drives(seeds=_ints(args.seeds, "seeds"), lookaheads=_floats(args.lookahead, "lookahead"),
                           roads=_ints(args.roads, "roads"), warmup=warmup, **common)
+    elif args.what == "family" and args.summarize_only:
+        family.resummarize(out)
     elif args.what == "family":
         lateral = {None: None, "both": (False, True), "published": (True,), "not-published": (False,)}[args.lateral_error]
         gateways = _words(args.gateways)

@@ -437,6 +437,38 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
     return data
 
 
+RESUMMARIZED_NOTE = ("summary, figure and this page recomputed from the cases below by `evaluate family "
+                     "--summarize-only` (the runs are those of the campaign described here).")
+
+
+def resummarize(out_dir: Path, quiet: bool = False) -> dict:
+    """Recompute a report's summary, figure and summary.md from its summary.json's cases, with this
+    code's summary rules: no run is driven again (a campaign of hours need not be re-run when only the
+    way it is summed up changes)."""
+    import json
+
+    path = out_dir / "summary.json"
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise UserError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cases"), list) or "protocol" not in data:
+        raise UserError(f"{path}: not a family report (it needs 'protocol' and 'cases')")
+    data["summary"] = summarize_family(data["cases"])
+    notes = data["protocol"].setdefault("notes", [])
+    if RESUMMARIZED_NOTE not in notes:
+        notes.append(RESUMMARIZED_NOTE)
+    write_json(path, data)
+    plot(data, out_dir / "family.png")
+    text = render(data)
+    (out_dir / "summary.md").write_text(text)
+    if not quiet:
+        print(text[: text.find("## Every case")])
+    return data
+
+
 def _resumed(p: dict) -> str:
     """How much of the campaign an earlier, stopped run of it did (taken from the work folder)."""
     hits = p.get("tasks_from_cache", 0)
