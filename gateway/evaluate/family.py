@@ -427,6 +427,11 @@ def run_family(*, config_path: Path, base: GatewayConfig, out_dir: Path, jobs: i
         "summary": summarize_family(cases),
         "cases": cases,
     }
+    return _write_report(data, out_dir, quiet)
+
+
+def _write_report(data: dict, out_dir: Path, quiet: bool) -> dict:
+    """summary.json, the figure and summary.md (and the summary's head on stdout)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "summary.json", data)
     plot(data, out_dir / "family.png")
@@ -460,13 +465,7 @@ def resummarize(out_dir: Path, quiet: bool = False) -> dict:
     notes = data["protocol"].setdefault("notes", [])
     if RESUMMARIZED_NOTE not in notes:
         notes.append(RESUMMARIZED_NOTE)
-    write_json(path, data)
-    plot(data, out_dir / "family.png")
-    text = render(data)
-    (out_dir / "summary.md").write_text(text)
-    if not quiet:
-        print(text[: text.find("## Every case")])
-    return data
+    return _write_report(data, out_dir, quiet)
 
 
 def _resumed(p: dict) -> str:
