@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-all
 
-.PHONY: demo test lint typecheck bench model evaluate clean safety safety-coverage
+.PHONY: demo test lint typecheck bench model evaluate clean safety safety-coverage wheel compiled compiled-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,8 +37,32 @@ safety: safety-coverage
 typecheck: $(STAMP)
 	$(BIN)/python -m mypy
 
-bench: $(STAMP)
+bench: compiled
 	$(BIN)/python -m tests.bench.run_all
+
+# The wheel for the car: the control cycle compiled with mypyc (setup.py), for this machine's CPython
+# and CPU architecture (build it on, or for, the car): dist/dbw_gateway-*.whl.
+wheel: $(STAMP)
+	rm -rf build
+	$(BIN)/pip install -q "setuptools>=77" "mypy>=1.8"
+	DBW_GATEWAY_COMPILE=1 $(BIN)/pip wheel --no-build-isolation --no-deps -q -w dist .
+
+# The same build installed apart (build/compiled), for the benchmarks and the check below.
+compiled: $(STAMP)
+	rm -rf build
+	$(BIN)/pip install -q "setuptools>=77" "mypy>=1.8"
+	DBW_GATEWAY_COMPILE=1 $(BIN)/pip wheel --no-build-isolation --no-deps -q -w build/wheel .
+	$(BIN)/pip install -q --no-deps --target build/compiled build/wheel/dbw_gateway-*.whl
+
+# The compiled build checked (CI): the cycle's tests run against it, and one closed loop compared to
+# the bit with the pure-Python build (tests/test_compiled.py).
+COMPILED_TESTS = tests/test_compiled.py tests/test_core.py tests/test_core_rate.py tests/test_compensator.py \
+    tests/test_codec.py tests/test_safety.py tests/test_safety_extra.py tests/test_guard.py \
+    tests/test_adaptation.py tests/test_online.py tests/test_predictor.py tests/test_schedule.py \
+    tests/test_features.py tests/test_loop.py tests/test_checker.py
+compiled-check: compiled
+	DBW_GATEWAY_COMPILED=$(CURDIR)/build/compiled PYTHONPATH=$(CURDIR)/build/compiled \
+	    $(BIN)/python -m pytest -q -p no:cacheprovider $(COMPILED_TESTS)
 
 model: $(STAMP)
 	DBW_GATEWAY=$(BIN)/dbw-gateway models/make_default.sh
@@ -49,4 +73,4 @@ evaluate: $(STAMP)
 	$(BIN)/dbw-gateway evaluate drives -o reports/drives
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build dist *.egg-info

@@ -553,10 +553,13 @@ class LoopSupervisor:
         """The state file's `adaptation` section: g and its evidence, the guard's reversal baseline."""
         return {"gain": self.adaptation.state(), "guard_baseline_reversals": self.guard.baseline_reversals}
 
-    def restore(self, state: dict[str, Any]) -> bool:
+    def restore(self, state: object) -> bool:
         """Take the section back (same model and vehicle: the state file checks the key). False when
-        it does not parse (then nothing changed: a fresh start)."""
-        gain = state.get("gain") if isinstance(state, dict) else None
+        it does not parse (then nothing changed: a fresh start); `object`, not `dict`: whatever the
+        file held, a compiled build must not turn a non-dict into a TypeError."""
+        if not isinstance(state, dict):
+            return False
+        gain = state.get("gain")
         if not isinstance(gain, dict) or not self.adaptation.restore(gain):
             return False
         reversals = state.get("guard_baseline_reversals")

@@ -94,9 +94,11 @@ def fit_payload(data: bytes, length: int, needed: int) -> bytes | None:
     return data[:length] if size > length else data + bytes(length - size)
 
 
-def _linear_terms(conversion) -> tuple[float | None, float] | None:
+def _linear_terms(conversion) -> tuple[int | float | None, int | float] | None:
     """(scale, offset) when cantools' `raw_to_scaled(raw, decode_choices=False)` is exactly
-    `raw * scale + offset` ((None, 0) when it is `raw` itself); None for any other conversion."""
+    `raw * scale + offset` ((None, 0) when it is `raw` itself); None for any other conversion.
+    An integer conversion's int scale and offset stay ints (an int signal decodes to an int, as in
+    cantools; `int | float`, not `float`, so a compiled build does not make them floats)."""
     if type(conversion) is NamedSignalConversion:   # without choices: its inner conversion's result
         conversion = conversion._conversion
     kind = type(conversion)
@@ -229,9 +231,9 @@ def _signal_range(signal, declared: bool = True) -> _Range:
     if signal.is_float:
         raw_lo, raw_hi = -math.inf, math.inf
     elif signal.is_signed:
-        raw_lo, raw_hi = -(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1
+        raw_lo, raw_hi = float(-(1 << (signal.length - 1))), float((1 << (signal.length - 1)) - 1)
     else:
-        raw_lo, raw_hi = 0, (1 << signal.length) - 1
+        raw_lo, raw_hi = 0.0, float((1 << signal.length) - 1)
     a = raw_lo * signal.scale + signal.offset
     b = raw_hi * signal.scale + signal.offset
     low, high = min(a, b), max(a, b)

@@ -22,10 +22,22 @@ if ! getent passwd dbw >/dev/null; then
         --user-group --comment "dbw-gateway service" dbw
 fi
 
-# 2. The package in its own venv: runtime dependencies only (no training/simulation extras).
+# 2. The package in its own venv: runtime dependencies only (no training/simulation extras), with the
+# control cycle compiled by mypyc (setup.py; built in a throwaway venv that has the compiler, so the
+# runtime venv gets no build tools). Without a C compiler and the Python headers that build fails and
+# the pure-Python package is installed instead: the same behaviour, about 2.5x the CPU per cycle.
 python3 -m venv "$prefix"
 "$prefix/bin/pip" install --upgrade pip >/dev/null
-"$prefix/bin/pip" install "$here"
+build=$(mktemp -d)
+if python3 -m venv "$build/venv" && "$build/venv/bin/pip" install -q "setuptools>=77" "mypy>=1.8" \
+        && DBW_GATEWAY_COMPILE=1 "$build/venv/bin/pip" wheel -q --no-build-isolation --no-deps \
+            -w "$build/dist" "$here"; then
+    "$prefix/bin/pip" install "$build"/dist/dbw_gateway-*.whl
+else
+    echo "install.sh: the compiled build failed (needs gcc and python3-dev): installing the pure-Python package" >&2
+    "$prefix/bin/pip" install "$here"
+fi
+rm -rf "$build"
 ln -sf "$prefix/bin/dbw-gateway" /usr/local/bin/dbw-gateway
 
 # 3. Configuration: keep an existing config; the DBC and models live beside it.

@@ -3,6 +3,7 @@ per second of real time, anti-windup, and the supervisor seam (u1 = schedule gai
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -23,7 +24,7 @@ class Recorder:
         self.seen: list[GridObservation] = []
 
     def observe(self, obs: GridObservation) -> str | None:
-        self.seen.append(GridObservation(**{f: getattr(obs, f) for f in obs.__slots__}))
+        self.seen.append(dataclasses.replace(obs))       # a copy: the core updates obs in place
         return self.say
 
 

@@ -25,7 +25,7 @@ from dbw_gateway import resources
 
 REPO = Path(__file__).resolve().parents[1]
 # What the wheel is built from: the build configuration and the folders pyproject.toml maps.
-BUILD_INPUTS = ("pyproject.toml", "README.md", "gateway", "tools", "config", "dbc", "models")
+BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "gateway", "tools", "config", "dbc", "models")
 # repository folder -> where its files land in the wheel (pyproject.toml package-dir)
 DATA_FOLDERS = {"config": "dbw_gateway/data/config", "dbc": "dbw_gateway/data/dbc",
                 "models": "dbw_gateway/data/models"}

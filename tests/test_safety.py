@@ -6,7 +6,9 @@ module, so a wrong formula in gateway/safety.py fails these tests.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import struct
 
 import pytest
 from hypothesis import given, settings
@@ -28,6 +30,12 @@ from dbw_gateway.safety import (
     check_prediction,
 )
 from tests.onnx_models import make_metadata
+
+
+def same_bits(a: float, b: float) -> bool:
+    """a is b's value to the bit (NaN included): what "the planner's command unchanged" means; not `is`,
+    which a compiled build (unboxed floats) does not keep."""
+    return struct.pack("<d", a) == struct.pack("<d", b)
 
 DEG = math.pi / 180.0
 T = 0.05
@@ -86,7 +94,7 @@ def test_limits_must_be_positive_and_finite():
                   "max_lateral_accel_m_s2", "staleness_s"):
         for bad in (0.0, -1.0, math.nan, math.inf):
             with pytest.raises(ValueError, match=field):
-                SafetyLimits(**{**LIMITS.__dict__, field: bad})
+                SafetyLimits(**{**dataclasses.asdict(LIMITS), field: bad})
 
 
 # ------------------------------------------------------------------------------ input range
@@ -339,9 +347,9 @@ def test_planner_beyond_lateral_limit_correction_may_only_pull_back(speed):
     a_max = 3.0
     lim = limiter(loose(max_lateral_accel_m_s2=a_max), jerk=1e9)
     u2 = 1.5 * lat_angle_limit(a_max, speed)
-    # pushing further: dropped, pass-through with reason safety, u is u2 itself
+    # pushing further: dropped, pass-through with reason safety, same_bits(u, u2) itself (to the bit)
     u, u1, reason = step_at_t(lim, u2, 0.01, speed)
-    assert reason == "safety" and u is u2 and u1 == 0.0
+    assert reason == "safety" and same_bits(u, u2) and u1 == 0.0
     assert lim.u1_prev == 0.0
     # pulling back towards the limit: allowed
     u, u1, reason = step_at_t(lim, u2, -0.01, speed)
@@ -368,7 +376,7 @@ def test_non_finite_inputs_drop_the_correction(u2, u1, speed):
     lim = limiter()
     u, applied, reason = step_at_t(lim, u2, u1, speed)
     assert reason == "safety" and applied == 0.0
-    assert u is u2
+    assert same_bits(u, u2)
 
 
 def test_reverse_speed_uses_magnitude():
@@ -398,7 +406,7 @@ def test_property_output_invariants(steps):
         assert abs(lat_accel(u, speed)) <= max(LIMITS.max_lateral_accel_m_s2, abs(lat_accel(u2, speed))) \
             * (1 + 1e-9) + 1e-9
         if reason is not None:
-            assert reason == "safety" and u is u2 and u1 == 0.0 and lim.u1_prev == 0.0
+            assert reason == "safety" and same_bits(u, u2) and u1 == 0.0 and lim.u1_prev == 0.0
         else:
             assert u == pytest.approx(u2 + u1, abs=1e-12)
             magnitude = max(min(LIMITS.max_command_rad, lat_angle_limit(5.0, speed)), abs(u2))

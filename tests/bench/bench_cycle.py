@@ -224,8 +224,13 @@ def synthetic_config(tmp: Path) -> Path:
 def main() -> int:
     args = arguments(__doc__)
     cycles = 2000 if args.quick else 20000
-    results = Results("bench_cycle")
-    print(load_line())
+    import dbw_gateway.core
+
+    # the car runs the compiled build (`make wheel`, setup.py); `make bench` times both
+    build = "compiled" if Path(dbw_gateway.core.__file__ or "").suffix == ".so" else "pure Python"
+    tag = ".compiled" if build == "compiled" else ""
+    results = Results("bench_cycle" + tag.replace(".", "_"))
+    print(f"{load_line()}; build: {build} ({dbw_gateway.core.__file__})")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         rows = [("shipped", SHIPPED_CONFIG), ("synthetic", synthetic_config(tmp))]
@@ -253,20 +258,20 @@ def main() -> int:
             print(f"  core counters: {core}")
             shipped = name == "shipped"
             floor_key = f"floor.onnx_1node_{width}"
-            results.add(f"cycle.{name}.p50", f"cycle, {name} model ({r['nodes']} nodes), p50",
+            results.add(f"cycle.{name}{tag}.p50", f"cycle, {name} model ({r['nodes']} nodes), {build}, p50",
                         pct(r["whole"], 50), "µs", budget=15.0 if shipped else 25.0, floor=floor_key)
-            results.add(f"cycle.{name}.p99", f"cycle, {name} model, p99", pct(r["whole"], 99), "µs",
+            results.add(f"cycle.{name}{tag}.p99", f"cycle, {name} model, {build}, p99", pct(r["whole"], 99), "µs",
                         budget=50.0 if shipped else 100.0, floor=floor_key + ".p99")
-            results.add(f"predict.{name}.p50", f"predict, {name} model, p50", pct(r["predict"], 50), "µs",
+            results.add(f"predict.{name}{tag}.p50", f"predict, {name} model, {build}, p50", pct(r["predict"], 50), "µs",
                         budget=5.0 if shipped else None, floor=floor_key)
-            results.add(f"predict.{name}.p99", f"predict, {name} model, p99", pct(r["predict"], 99), "µs",
+            results.add(f"predict.{name}{tag}.p99", f"predict, {name} model, p99", pct(r["predict"], 99), "µs",
                         floor=floor_key + ".p99", table=False)
-            results.add(f"cycle.{name}.handle.p50", f"cycle through loop.handle + send, {name} model, p50",
+            results.add(f"cycle.{name}{tag}.handle.p50", f"cycle through loop.handle + send, {name} model, {build}, p50",
                         pct(r["handle"], 50), "µs", floor=floor_key, table=False)
-            results.add(f"cycle.{name}.blocks", f"cycle, {name} model, memory blocks left per cycle (net)",
+            results.add(f"cycle.{name}{tag}.blocks", f"cycle, {name} model, memory blocks left per cycle (net)",
                         r["growth"], "blocks", table=False,
                         note=f"collections in {cycles} cycles: {r['collections']}")
-            results.add(f"cycle.{name}.cpu", f"cycle, {name} model, CPU time mean", r["cpu_us"], "µs", table=False)
+            results.add(f"cycle.{name}{tag}.cpu", f"cycle, {name} model, CPU time mean", r["cpu_us"], "µs", table=False)
             if not any(f.key == floor_key for f in results.figures):
                 results.add(floor_key, f"floor: onnxruntime call, 1-node graph, {width} inputs, p50",
                             pct(floor, 50), "µs", table=False)

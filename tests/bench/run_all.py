@@ -23,6 +23,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
 DEFAULT_OUT = REPO / "reports" / "bench.json"
+# The compiled build (`make compiled`), timed beside the pure-Python one where it exists.
+COMPILED = REPO / "build" / "compiled"
 # The order of the table: the figures first.
 ORDER = ("bench_cycle", "bench_latency", "bench_startup", "bench_loop", "bench_sim")
 
@@ -100,12 +102,19 @@ def main(argv: list[str]) -> int:
             out = Path(tmp) / f"{script.stem}.json"
             if takes_json(script):
                 command += ["--json", str(out)] + (["--quick"] if args.quick else [])
-            rc = subprocess.call(command, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
-            if rc:
-                print(f"!! {script.name} exited {rc}")
-                failed.append(script.name)
-            elif out.exists():
-                runs.append(json.loads(out.read_text()))
+            builds = [("", str(REPO))]
+            if script.stem == "bench_cycle" and COMPILED.is_dir():   # `make compiled`: what the car runs
+                builds.append(("compiled", f"{COMPILED}{os.pathsep}{REPO}"))
+            for build, path in builds:
+                result = out.with_name(f"{script.stem}{build}.json")
+                if result != out and "--json" in command:
+                    command = [result.as_posix() if c == str(out) else c for c in command]
+                rc = subprocess.call(command, cwd=REPO, env={**os.environ, "PYTHONPATH": path})
+                if rc:
+                    print(f"!! {script.name} {build} exited {rc}")
+                    failed.append(script.name)
+                elif result.exists():
+                    runs.append(json.loads(result.read_text()))
     rows = table(runs)
     print_table(rows)
     missed = [r["key"] for r in rows if r["meets"] is False]
