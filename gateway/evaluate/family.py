@@ -189,7 +189,7 @@ def _group(r: dict) -> str:
 ROW_COLUMNS = [
     ("vehicle", "car", ""), ("actuator", "actuator", ""), ("planner", "planner", ""),
     ("setting", "setting", "{:g}"), ("rate_hz", "Hz", "{:g}"), ("delay_s", "τ [s]", "{:g}"),
-    ("scenario", "scenario", ""), ("gateway", "gateway", ""), ("lat", "lat. err.", ""),
+    ("scenario", "scenario", ""), ("seed", "seed", "{}"), ("gateway", "gateway", ""), ("lat", "lat. err.", ""),
     ("base_e", "original max e [m]", "{:.3f}"), ("max_abs_e_m", "max e [m]", "{:.3f}"),
     ("max_e_improvement_pct", "max e [%]", "{:+.1f}"), ("rms_rate_improvement_pct", "RMS sw-rate [%]", "{:+.1f}"),
     ("applied_pct", "u1 applied [%]", "{:.0f}"), ("g_final", "final g", "{:.2f}"), ("g_reason", "why", ""),
