@@ -76,13 +76,30 @@ def _input_files(paths: list[Path]) -> list[Path]:
     return sorted(files)
 
 
+@lru_cache(maxsize=256)
+def _file_digest(path: Path, mtime_ns: int, size: int) -> bytes:
+    """A file's sha256, once per version of it (a campaign's tasks name the same few configs and models)."""
+    return hashlib.sha256(path.read_bytes()).digest()
+
+
+@lru_cache(maxsize=256)
+def _config_files(path: Path, mtime_ns: int, size: int) -> tuple[Path, ...]:
+    return tuple(_input_files([path]))
+
+
 def task_key(task: Any) -> str:
     """The key of one campaign task (campaign.Task): its fields, its files' bytes, the code."""
     digest = hashlib.sha256(code_fingerprint().encode() + b"\n" + repr(task).encode() + b"\n")
     variant = task.variant
     named = [Path(task.config_path)] + [Path(p) for p in (variant.config_path, variant.model_path) if p]
-    for path in _input_files(named):
-        digest.update(str(path).encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    files: set[Path] = set()
+    for path in named:
+        if path.is_file():
+            st = path.stat()
+            files.update(_config_files(path.resolve(), st.st_mtime_ns, st.st_size))
+    for path in sorted(files):
+        st = path.stat()
+        digest.update(str(path).encode() + b"\0" + _file_digest(path, st.st_mtime_ns, st.st_size))
     return digest.hexdigest()
 
 
