@@ -35,6 +35,7 @@ import threading
 import time
 from typing import Any
 
+from . import control_build
 from .buslink import first_line, open_with_retry
 from .config import GatewayConfig, load_config
 from .errors import EXIT_INTERNAL, UserError
@@ -187,8 +188,9 @@ class Daemon:
                     raise self._start_error
                 if self.loop is not None and self.loop.alive():
                     ready = True
-                    log.info("running: planner %s, vehicle %s, model %s", config.planner_bus.describe(),
-                             config.vehicle_bus.describe(), self.loop.core.model_id or "none (pass-through)")
+                    log.info("running: planner %s, vehicle %s, model %s, control cycle %s",
+                             config.planner_bus.describe(), config.vehicle_bus.describe(),
+                             self.loop.core.model_id or "none (pass-through)", control_build())
                     self.notifier.ready(status=f"running, model {self.loop.core.model_id or 'none'}")
             else:
                 failure = self.loop.failure

@@ -41,6 +41,13 @@ def test_the_compiled_modules_are_what_is_imported():
         assert path.suffix == ".so" and Path(COMPILED or "") in path.parents, (name, path)
 
 
+def test_the_build_is_named_as_compiled():
+    # what the daemon's start-up line and the benchmarks' labels say (dbw_gateway.control_build)
+    from dbw_gateway import control_build
+
+    assert control_build() == "compiled"
+
+
 def _full_gain_config(tmp_path: Path) -> Path:
     """The shipped config with the gain adaptation off (g = 1 from the first cycle: the correction is
     applied throughout, so the compiled compensator, gate and supervisor all act), paths absolute."""

@@ -177,7 +177,9 @@ def test_run_logs_start_reload_and_stop_without_v(tmp_path):
     finally:
         stop_process(proc)
     lines = log.read_text().splitlines()
-    assert any(line.startswith("INFO dbw_gateway.daemon: running: planner") for line in lines), lines
+    running = [line for line in lines if line.startswith("INFO dbw_gateway.daemon: running: planner")]
+    build = "compiled" if os.environ.get("DBW_GATEWAY_COMPILED") else "pure Python"
+    assert running and running[0].endswith(f"control cycle {build}"), lines   # which build the car runs
     assert any("INFO dbw_gateway.daemon: stopped" in line for line in lines), lines
     assert not any(line[:4].isdigit() for line in lines)        # no asctime under the journal
 

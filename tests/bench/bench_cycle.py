@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))
 from dbw_gateway.config import load_config  # noqa: E402
 from dbw_gateway.loop import build_gateway, build_wiring  # noqa: E402
 from dbw_gateway.predictor import OnnxPredictor  # noqa: E402
-from tests.bench.common import Results, arguments, load_line, pct, summary, us  # noqa: E402
+from tests.bench.common import Results, arguments, gateway_build, load_line, pct, summary, us  # noqa: E402
 from tests.onnx_models import make_metadata, write_mlp_model  # noqa: E402
 
 SHIPPED_CONFIG = REPO / "config" / "gateway.yaml"
@@ -227,8 +227,7 @@ def main() -> int:
     import dbw_gateway.core
 
     # the car runs the compiled build (`make wheel`, setup.py); `make bench` times both
-    build = "compiled" if Path(dbw_gateway.core.__file__ or "").suffix == ".so" else "pure Python"
-    tag = ".compiled" if build == "compiled" else ""
+    build, tag = gateway_build()
     results = Results("bench_cycle" + tag.replace(".", "_"))
     print(f"{load_line()}; build: {build} ({dbw_gateway.core.__file__})")
     with tempfile.TemporaryDirectory() as d:

@@ -47,7 +47,16 @@ from dbw_gateway.loop import build_gateway  # noqa: E402
 from dbw_gateway.realtime import GIL_SWITCH_INTERVAL_S, RealtimeSettings, apply  # noqa: E402
 from dbw_gateway.telemetry.publisher import TelemetryPublisher  # noqa: E402
 from dbw_gateway.telemetry.settings import TelemetrySettings  # noqa: E402
-from tests.bench.common import CpuHogs, Results, arguments, load_line, pct, us  # noqa: E402
+from tests.bench.common import (  # noqa: E402
+    CpuHogs,
+    Results,
+    arguments,
+    child_pythonpath,
+    gateway_build,
+    load_line,
+    pct,
+    us,
+)
 from tests.bench.relay import BareRelay  # noqa: E402
 from tests.support_daemon import NotifyListener, RemoteCanServer, wait_until  # noqa: E402
 
@@ -255,8 +264,8 @@ def inprocess(tmp: Path, n: int, rounds: int, results: Results) -> None:
                     results, in_table=())
     print(f"  a full collection (gc.collect) in this process: {full_unfrozen:.0f} µs; after gc.freeze(): "
           f"{full_frozen:.0f} µs; allocated blocks grew {growth:.2f} per command over the run")
-    results.add("inproc.gc.full_collection", "full gc.collect() in a gateway process", full_unfrozen, "µs")
-    results.add("inproc.gc.full_collection_frozen", "full gc.collect() after gc.freeze()", full_frozen, "µs")
+    results.add(f"inproc{gateway_build()[1]}.gc.full_collection", "full gc.collect() in a gateway process", full_unfrozen, "µs")
+    results.add(f"inproc{gateway_build()[1]}.gc.full_collection_frozen", "full gc.collect() after gc.freeze()", full_frozen, "µs")
     print("  garbage collector during the gateway blocks (collections per 1000 commands; longest pause):")
     for variant, by_gen in gc_by_variant.items():
         per_k = {g: 1000 * len(p) / max(1, cycles_by_variant[variant]) for g, p in by_gen.items()}
@@ -271,7 +280,10 @@ IN_TABLE = ("switch+freeze", "switch+freeze+fifo")
 
 def report_variants(prefix: str, rows: list[tuple[str, Path2, Path2]], results: Results,
                     in_table: tuple[str, ...] = IN_TABLE) -> None:
-    """One line and four figures per (variant, gateway path, relay path); lever effects vs the first row."""
+    """One line and four figures per (variant, gateway path, relay path); lever effects vs the first row.
+
+    Keys carry the build (`.compiled` after the place) so `make bench` can time both builds side by side."""
+    build, tag = gateway_build()
     base = rows[0][1].us()
     for variant, gw, rl in rows:
         g, r = gw.us(), rl.us()
@@ -280,7 +292,7 @@ def report_variants(prefix: str, rows: list[tuple[str, Path2, Path2]], results: 
               f" | {rl.name:<10} p50 {pct(r, 50):6.0f} µs p99 {pct(r, 99):6.0f} µs | p50 ratio {ratio:4.2f}"
               f" | vs {rows[0][0]}: p50 x{pct(g, 50) / pct(base, 50):4.2f} p99 x{pct(g, 99) / pct(base, 99):4.2f}"
               + (f"  ({gw.misses} lost)" if gw.misses else ""))
-        key, where = f"{prefix}.{variant}", PLACES.get(prefix, prefix)
+        key, where = f"{prefix}{tag}.{variant}", f"{PLACES.get(prefix, prefix)}, {build}"
         shown = variant in in_table
         results.add(f"{key}.p50", f"frame in → out, {where}, {variant}, p50", pct(g, 50), "µs",
                     floor=f"{key}.relay.p50", max_x_floor=BUDGET_RATIO_P50, table=shown)
@@ -319,7 +331,7 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
         for name in [*DAEMON, *RELAY]:
             pair = (RemoteCanServer(tmp), RemoteCanServer(tmp))
             servers.extend(pair)
-            env = {**os.environ, "PYTHONPATH": str(REPO), "DBW_GATEWAY_REALTIME": DAEMON.get(name, RELAY.get(name, ""))}
+            env = {**os.environ, "PYTHONPATH": child_pythonpath(), "DBW_GATEWAY_REALTIME": DAEMON.get(name, RELAY.get(name, ""))}
             log = open(tmp / f"{name}.log", "w")  # noqa: SIM115 - the child owns it
             if name in DAEMON:
                 notify = NotifyListener()
@@ -374,8 +386,12 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
             if elevated else paths[("switch+freeze", "gateway")].untimed
         print(f"  daemon status at the end: {statuses['switch+freeze']}; of its commands {warmups} were untimed "
               f"warm-ups (the delay line refills after each pause)")
-        for name in DAEMON:
-            log_lines = [line.strip() for line in (tmp / f"{name}.log").read_text().splitlines() if "realtime:" in line]
+        build = gateway_build()[0]
+        for name in DAEMON:   # the daemons must run the build the figures are labelled with
+            text = (tmp / f"{name}.log").read_text()
+            if f"control cycle {build}" not in text:
+                raise SystemExit(f"bench_latency: daemon {name} did not run the {build} build (its log: {tmp / name}.log)")
+            log_lines = [line.strip() for line in text.splitlines() if "realtime:" in line]
             print(f"  {name}: " + "; ".join(line.split("realtime: ", 1)[1] for line in log_lines))
     finally:
         set_scheduling(os.getpid(), False)
@@ -399,8 +415,9 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
 def main() -> int:
     args = arguments(__doc__)
     n, rounds = (300, 3) if args.quick else (1000, 5)
-    results = Results("bench_latency")
-    print(load_line())
+    build, tag = gateway_build()
+    results = Results("bench_latency" + tag.replace(".", "_"))
+    print(f"{load_line()}; build: {build} (the daemon processes import the same build)")
     with tempfile.TemporaryDirectory() as d:
         inprocess(Path(d), n, rounds, results)
         print(load_line())

@@ -61,6 +61,23 @@ class Results:
             Path(path).write_text(json.dumps(asdict(self), indent=1))
 
 
+def gateway_build() -> tuple[str, str]:
+    """(name, key tag) of the dbw_gateway build this process imports: the compiled one (`make compiled`,
+    on PYTHONPATH; what the car runs) or the pure-Python source. Figures of the two are told apart by
+    the tag (".compiled" or "")."""
+    from dbw_gateway import control_build
+
+    build = control_build()
+    return build, (".compiled" if build == "compiled" else "")
+
+
+def child_pythonpath() -> str:
+    """PYTHONPATH for a process this benchmark starts: the same build as ours (run_all puts the
+    compiled build first on it), then the repository (tests.*, relay.py)."""
+    inherited = os.environ.get("PYTHONPATH", "")
+    return os.pathsep.join(p for p in (inherited, str(REPO)) if p)
+
+
 def arguments(doc: str | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=(doc or "").splitlines()[0])
     parser.add_argument("--json", help="also write the figures to this file (run_all uses it)")

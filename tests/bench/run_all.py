@@ -25,6 +25,8 @@ REPO = HERE.parent.parent
 DEFAULT_OUT = REPO / "reports" / "bench.json"
 # The compiled build (`make compiled`), timed beside the pure-Python one where it exists.
 COMPILED = REPO / "build" / "compiled"
+# The scripts whose figures depend on the build (the cycle, and the frame path through it).
+TIMED_BOTH_BUILDS = ("bench_cycle", "bench_latency")
 # The order of the table: the figures first.
 ORDER = ("bench_cycle", "bench_latency", "bench_startup", "bench_loop", "bench_sim")
 
@@ -103,7 +105,7 @@ def main(argv: list[str]) -> int:
             if takes_json(script):
                 command += ["--json", str(out)] + (["--quick"] if args.quick else [])
             builds = [("", str(REPO))]
-            if script.stem == "bench_cycle" and COMPILED.is_dir():   # `make compiled`: what the car runs
+            if script.stem in TIMED_BOTH_BUILDS and COMPILED.is_dir():   # `make compiled`: what the car runs
                 builds.append(("compiled", f"{COMPILED}{os.pathsep}{REPO}"))
             for build, path in builds:
                 result = out.with_name(f"{script.stem}{build}.json")
