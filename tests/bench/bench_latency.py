@@ -92,6 +92,8 @@ DAEMON = {
 }
 RELAY = {"relay": "switch_ms=5 gc_freeze=off", "relay+fifo": "sched=fifo:40"}
 RELAY_FOR = {name: ("relay+fifo" if "fifo" in name else "relay") for name in DAEMON}
+# The build this process imports (and its daemons inherit): its name and the tag its figures' keys carry.
+BUILD, TAG = gateway_build()
 
 
 def free_port() -> int:
@@ -264,8 +266,8 @@ def inprocess(tmp: Path, n: int, rounds: int, results: Results) -> None:
                     results, in_table=())
     print(f"  a full collection (gc.collect) in this process: {full_unfrozen:.0f} µs; after gc.freeze(): "
           f"{full_frozen:.0f} µs; allocated blocks grew {growth:.2f} per command over the run")
-    results.add(f"inproc{gateway_build()[1]}.gc.full_collection", "full gc.collect() in a gateway process", full_unfrozen, "µs")
-    results.add(f"inproc{gateway_build()[1]}.gc.full_collection_frozen", "full gc.collect() after gc.freeze()", full_frozen, "µs")
+    results.add(f"inproc{TAG}.gc.full_collection", "full gc.collect() in a gateway process", full_unfrozen, "µs")
+    results.add(f"inproc{TAG}.gc.full_collection_frozen", "full gc.collect() after gc.freeze()", full_frozen, "µs")
     print("  garbage collector during the gateway blocks (collections per 1000 commands; longest pause):")
     for variant, by_gen in gc_by_variant.items():
         per_k = {g: 1000 * len(p) / max(1, cycles_by_variant[variant]) for g, p in by_gen.items()}
@@ -283,7 +285,6 @@ def report_variants(prefix: str, rows: list[tuple[str, Path2, Path2]], results: 
     """One line and four figures per (variant, gateway path, relay path); lever effects vs the first row.
 
     Keys carry the build (`.compiled` after the place) so `make bench` can time both builds side by side."""
-    build, tag = gateway_build()
     base = rows[0][1].us()
     for variant, gw, rl in rows:
         g, r = gw.us(), rl.us()
@@ -292,7 +293,7 @@ def report_variants(prefix: str, rows: list[tuple[str, Path2, Path2]], results: 
               f" | {rl.name:<10} p50 {pct(r, 50):6.0f} µs p99 {pct(r, 99):6.0f} µs | p50 ratio {ratio:4.2f}"
               f" | vs {rows[0][0]}: p50 x{pct(g, 50) / pct(base, 50):4.2f} p99 x{pct(g, 99) / pct(base, 99):4.2f}"
               + (f"  ({gw.misses} lost)" if gw.misses else ""))
-        key, where = f"{prefix}{tag}.{variant}", f"{PLACES.get(prefix, prefix)}, {build}"
+        key, where = f"{prefix}{TAG}.{variant}", f"{PLACES.get(prefix, prefix)}, {BUILD}"
         shown = variant in in_table
         results.add(f"{key}.p50", f"frame in → out, {where}, {variant}, p50", pct(g, 50), "µs",
                     floor=f"{key}.relay.p50", max_x_floor=BUDGET_RATIO_P50, table=shown)
@@ -386,11 +387,10 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
             if elevated else paths[("switch+freeze", "gateway")].untimed
         print(f"  daemon status at the end: {statuses['switch+freeze']}; of its commands {warmups} were untimed "
               f"warm-ups (the delay line refills after each pause)")
-        build = gateway_build()[0]
         for name in DAEMON:   # the daemons must run the build the figures are labelled with
             text = (tmp / f"{name}.log").read_text()
-            if f"control cycle {build}" not in text:
-                raise SystemExit(f"bench_latency: daemon {name} did not run the {build} build (its log: {tmp / name}.log)")
+            if f"control cycle {BUILD}" not in text:
+                raise SystemExit(f"bench_latency: daemon {name} did not run the {BUILD} build (its log: {tmp / name}.log)")
             log_lines = [line.strip() for line in text.splitlines() if "realtime:" in line]
             print(f"  {name}: " + "; ".join(line.split("realtime: ", 1)[1] for line in log_lines))
     finally:
@@ -415,9 +415,8 @@ def remote(tmp: Path, n: int, rounds: int, results: Results) -> None:
 def main() -> int:
     args = arguments(__doc__)
     n, rounds = (300, 3) if args.quick else (1000, 5)
-    build, tag = gateway_build()
-    results = Results("bench_latency" + tag.replace(".", "_"))
-    print(f"{load_line()}; build: {build} (the daemon processes import the same build)")
+    results = Results("bench_latency" + TAG.replace(".", "_"))
+    print(f"{load_line()}; build: {BUILD} (the daemon processes import the same build)")
     with tempfile.TemporaryDirectory() as d:
         inprocess(Path(d), n, rounds, results)
         print(load_line())
