@@ -17,10 +17,10 @@ from pathlib import Path
 
 from setuptools import setup
 
-# The control cycle: the core and what it calls every command (decode, model step, compensator,
-# schedule, supervisor, gate, online estimators).
-COMPILED_MODULES = ("core", "compensator", "schedule", "features", "online", "safety", "codec", "adaptation",
-                    "guard", "predictor")
+# The control path: the loop's frame rules, the core and what it calls every command (decode, model
+# step, compensator, schedule, supervisor, gate, online estimators, the output checker).
+COMPILED_MODULES = ("loop", "checker", "core", "compensator", "schedule", "features", "online", "safety", "codec",
+                    "adaptation", "guard", "predictor")
 
 
 def _compiled_extensions() -> list:

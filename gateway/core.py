@@ -120,7 +120,25 @@ class CycleResult:
     e_hat: float        # rad, ê(t+τ), NaN when the model did not run
     mode: str           # "PI" | "PD" | "passthrough"
     reason: str         # "" when compensated, else the pass-through reason
-    record: dict[str, Any]  # telemetry cycle record (without v/seq/session)
+    record: dict[str, Any] | None  # telemetry cycle record (without v/seq/session); None until finished
+
+
+class _Pending:
+    """One command's output, kept from `command_output` to `finish_command`: what the bookkeeping
+    after the send needs, read at the command (a report handled in between must not change it)."""
+
+    __slots__ = ("open", "tick", "grid_t", "now", "u2", "u", "u1", "e_hat", "mode", "reason", "angle",
+                 "speed", "gamma_d", "gain", "u1_before_g", "u1_shadow", "torque", "yaw_rate",
+                 "lateral_error", "angle_stamp", "latency_s")
+
+    def __init__(self) -> None:
+        self.open = False
+        self.tick = False
+        self.grid_t = self.now = self.u2 = self.u = self.u1 = self.e_hat = math.nan
+        self.mode = self.reason = ""
+        self.angle = self.speed = self.gamma_d = self.gain = self.u1_before_g = math.nan
+        self.u1_shadow = self.torque = self.yaw_rate = self.lateral_error = math.nan
+        self.angle_stamp = self.latency_s = math.nan
 
 
 class GatewayCore:
@@ -164,6 +182,7 @@ class GatewayCore:
         self.counters: dict[str, int] = {"cycles": 0, "compensated": 0, **{r: 0 for r in REASONS}}
         self.supervisor = supervisor if supervisor is not None else UnitGain()
         self._observation = GridObservation()
+        self._pending = _Pending()        # the command between command_output and finish_command
         self._clipped = 0.0              # u1 wanted − u1 applied at the last command
         self._u_prev = math.nan          # u sent at the last grid cycle (the command_out_prev feature)
         self._grid_next = -math.inf      # s, the next grid time (-inf: the next command starts one)
@@ -281,10 +300,26 @@ class GatewayCore:
 
     def on_command(self, u2: float, planner_enabled: bool, now: float,
                    reports: Mapping[str, float] | None = None) -> CycleResult:
-        """One planner command (u2 in rad, its enable bit) received at `now` (s).
+        """One planner command (u2 in rad, its enable bit) received at `now` (s): the output and its
+        bookkeeping (`command_output`, then `finish_command`), the record filled in.
 
         `reports`: role values carried by the command frame itself (e.g. desired_yaw_rate), if any.
         """
+        result = self.command_output(u2, planner_enabled, now, reports)
+        result.record = self.finish_command()
+        return result
+
+    def command_output(self, u2: float, planner_enabled: bool, now: float,
+                       reports: Mapping[str, float] | None = None) -> CycleResult:
+        """The first half of `on_command`: everything the output depends on, and nothing else.
+
+        The loop sends the frame between the two halves, so the ECU does not wait for what only the
+        next cycles use (online estimates, the supervisor, the residual record, the telemetry
+        record). `record` is None until `finish_command`; calling this again first finishes the
+        previous command, so no bookkeeping is ever skipped.
+        """
+        if self._pending.open:
+            self.finish_command()
         t0 = self._timer()
         counters = self.counters
         counters["cycles"] += 1
@@ -298,9 +333,9 @@ class GatewayCore:
             counters["bad_command"] += 1
             self._reset_compensator()
             self._gate_passthrough(now)
-            record = self._record(now, u2, math.nan, 0.0, u2, PASSTHROUGH, "bad_command", angle, speed,
-                                  math.nan, 0.0, t0)
-            return CycleResult(False, u2, u2, 0.0, math.nan, PASSTHROUGH, "bad_command", record)
+            self._hold(False, math.nan, now, u2, u2, 0.0, math.nan, PASSTHROUGH, "bad_command", angle, speed,
+                       math.nan, 0.0, 0.0, math.nan, t0)
+            return CycleResult(False, u2, u2, 0.0, math.nan, PASSTHROUGH, "bad_command", None)
 
         stale = False
         oldest = now - self._staleness_s
@@ -396,12 +431,50 @@ class GatewayCore:
             self._gate_passthrough(now)
         else:
             counters["compensated"] += 1
-        if tick:
-            self._grid_cycle_end(grid_t, u2, u, angle, speed, gamma_d, e_hat, u1_before_g, u1, u1_shadow,
-                                 reason)
-        record = self._record(now, u2, e_hat, u1, u, mode, reason, angle, speed, gamma_d, gain, t0)
-        record["u1_shadow"] = u1_shadow if u1_shadow == u1_shadow else None
-        return CycleResult(True, u, u2, u1, e_hat, mode, reason, record)
+        self._hold(tick, grid_t, now, u2, u, u1, e_hat, mode, reason, angle, speed, gamma_d, gain, u1_before_g,
+                   u1_shadow, t0)
+        return CycleResult(True, u, u2, u1, e_hat, mode, reason, None)
+
+    def _hold(self, tick: bool, grid_t: float, now: float, u2: float, u: float, u1: float, e_hat: float,
+              mode: str, reason: str, angle: float, speed: float, gamma_d: float, gain: float,
+              u1_before_g: float, u1_shadow: float, t0: float) -> None:
+        """Keep this command's output (and the report values its bookkeeping reads) for `finish_command`."""
+        p = self._pending
+        p.open = True
+        p.tick = tick
+        p.grid_t = grid_t
+        p.now = now
+        p.u2 = u2
+        p.u = u
+        p.u1 = u1
+        p.e_hat = e_hat
+        p.mode = mode
+        p.reason = reason
+        p.angle = angle
+        p.speed = speed
+        p.gamma_d = gamma_d
+        p.gain = gain
+        p.u1_before_g = u1_before_g
+        p.u1_shadow = u1_shadow
+        values = self._values
+        p.torque = values[self._i_torque] if self._i_torque is not None else math.nan
+        p.yaw_rate = values[self._i_yaw] if self._i_yaw is not None else math.nan
+        p.lateral_error = values[self._i_lateral] if self._i_lateral is not None else math.nan
+        p.angle_stamp = self._stamps[self._i_angle]
+        p.latency_s = self._timer() - t0
+
+    def finish_command(self) -> dict[str, Any]:
+        """The second half of `on_command`, after the frame went out: the grid cycle's bookkeeping
+        (when the command started one) and the telemetry record, as of that command."""
+        p = self._pending
+        if not p.open:
+            raise RuntimeError("finish_command without a command_output before it")
+        p.open = False
+        if p.tick:
+            self._grid_cycle_end(p)
+        record = self._record(p)
+        record["u1_shadow"] = p.u1_shadow if p.u1_shadow == p.u1_shadow else None
+        return record
 
     def _seam(self, schedule_gain: float, g: float) -> tuple[float, float]:
         """The applied share of u1, in one place: (schedule gain × output, × g as well)."""
@@ -434,10 +507,9 @@ class GatewayCore:
         self._grid_next = grid_t + period
         return grid_t
 
-    def _grid_cycle_end(self, grid_t: float, u2: float, u: float, angle: float, speed: float,
-                        gamma_d: float, e_hat: float, u1_before_g: float, u1: float, u1_shadow: float,
-                        reason: str) -> None:
+    def _grid_cycle_end(self, p: _Pending) -> None:
         """After a grid cycle's command: residual record, online estimates, supervisor, command_out_prev."""
+        u = p.u
         self._u_prev = u
         residual = self.gate.residual
         if residual is not None:
@@ -447,25 +519,25 @@ class GatewayCore:
         else:
             prediction = target = math.nan
         # the angle's report age at the command that sampled it (the estimator subtracts its mean)
-        self.online.tick(grid_t, u, angle, speed, prediction, target, self._command_t - self._stamps[self._i_angle])
+        self.online.tick(p.grid_t, u, p.angle, p.speed, prediction, target, p.now - p.angle_stamp)
         if residual is not None:
-            residual.record(e_hat, u1, grid_t)
+            residual.record(p.e_hat, p.u1, p.grid_t)
         if not self._supervised:
             return
         obs = self._observation
-        obs.t = grid_t
-        obs.u2 = u2
-        obs.angle = angle
-        obs.yaw_rate_desired = gamma_d
-        obs.yaw_rate = self._values[self._i_yaw] if self._i_yaw is not None else math.nan
-        obs.speed = speed
-        obs.error = u2 - angle
-        obs.e_hat = e_hat
-        obs.u1_before_g = u1_before_g
-        obs.u1_applied = u1
-        obs.u1_shadow = u1_shadow
-        obs.planner_lateral_error = self._values[self._i_lateral] if self._i_lateral is not None else math.nan
-        obs.reason = reason
+        obs.t = p.grid_t
+        obs.u2 = p.u2
+        obs.angle = p.angle
+        obs.yaw_rate_desired = p.gamma_d
+        obs.yaw_rate = p.yaw_rate
+        obs.speed = p.speed
+        obs.error = p.u2 - p.angle
+        obs.e_hat = p.e_hat
+        obs.u1_before_g = p.u1_before_g
+        obs.u1_applied = p.u1
+        obs.u1_shadow = p.u1_shadow
+        obs.planner_lateral_error = p.lateral_error
+        obs.reason = p.reason
         said = self._supervisor.observe(obs)
         if said and said not in self.counters:
             said = "unstable"            # only known reasons are counted; any objection means out
@@ -518,21 +590,21 @@ class GatewayCore:
         self._branch = PI
         self._clipped = 0.0              # u1 wanted − u1 applied at the last command
 
-    def _record(self, now: float, u2: float, e_hat: float, u1: float, u: float, mode: str, reason: str,
-                angle: float, speed: float, gamma_d: float, gain: float, t0: float) -> dict[str, Any]:
-        torque = self._values[self._i_torque] if self._i_torque is not None else None
+    def _record(self, p: _Pending) -> dict[str, Any]:
         accel = self.accel.value
+        u2, e_hat, u = p.u2, p.e_hat, p.u
+        angle, torque, speed, gamma_d = p.angle, p.torque, p.speed, p.gamma_d
         # Inline NaN → None (x == x is False only for NaN): decoded CAN values are never infinite,
         # u2 and u are finite except on the bad_command path, ê is checked with isfinite.
         return {
-            "t": now, "u2": u2 if math.isfinite(u2) else None,
-            "e_hat": e_hat if math.isfinite(e_hat) else None, "u1": u1,
-            "u": u if math.isfinite(u) else None, "mode": mode, "reason": reason,
+            "t": p.now, "u2": u2 if math.isfinite(u2) else None,
+            "e_hat": e_hat if math.isfinite(e_hat) else None, "u1": p.u1,
+            "u": u if math.isfinite(u) else None, "mode": p.mode, "reason": p.reason,
             "angle": angle if angle == angle else None,
             "torque": torque if torque == torque else None,
             "speed": speed if speed == speed else None,
             "yaw_rate_desired": gamma_d if gamma_d == gamma_d else None,
-            "gain": gain, "accel": accel if accel == accel else None,
+            "gain": p.gain, "accel": accel if accel == accel else None,
             "g": self._supervisor.gain, "g_reason": getattr(self._supervisor, "reason", ""),
-            "latency_s": self._timer() - t0,
+            "latency_s": p.latency_s,
         }

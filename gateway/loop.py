@@ -36,7 +36,7 @@ from .buslink import first_line, open_with_retry
 from .checker import CheckerLimits, OutputChecker
 from .codec import FrameError, RoleCodec
 from .config import GatewayConfig
-from .core import GatewayCore
+from .core import CycleResult, GatewayCore
 from .errors import BusUnavailable, UserError
 from .housekeeping import Housekeeping, restore, state_store
 from .wiring import Wiring, build_wiring, open_buses
@@ -509,10 +509,14 @@ class GatewayLoop:
                  origin: float | None = None) -> None:
         """One planner command; `origin` (clock time the frame was on the bus, default `now`) is what
         the output checker judges freshness from, so nothing older than the staleness limit, counted
-        from the planner bus's own stamp, is sent."""
+        from the planner bus's own stamp, is sent.
+
+        The core's output is computed, checked and sent first; its bookkeeping (`finish_command`:
+        online estimates, supervisor, telemetry record) runs after the send, whatever happened to
+        the frame, so the ECU's frame does not wait for work only the next cycles need.
+        """
         origin = now if origin is None else origin
-        checker = self.checker
-        checker.audit_counter(msg.data)
+        self.checker.audit_counter(msg.data)
         try:
             command = w.codec.decode_command(msg.data)
         except FrameError as exc:
@@ -521,12 +525,25 @@ class GatewayLoop:
             return
         reports = command.roles or None     # roles the planner's frame carries (e.g. desired_yaw_rate)
         with self._lock:
-            result = w.core.on_command(command.u2, command.enabled, now, reports)
-        record = result.record
+            result = w.core.command_output(command.u2, command.enabled, now, reports)
+        latency: float | None = None
+        refused: str | None = None
+        try:
+            latency, refused = self._emit(w, msg, command, result, now, side, origin, received)
+        finally:
+            with self._lock:
+                record = w.core.finish_command()
+            if refused is not None:   # the checker refused the compensated frame: the planner's went
+                record.update(u=command.u2, u1=0.0, mode="passthrough", reason="checker", checker=refused)
+            self._publish(record, received, latency)
+
+    def _emit(self, w: Wiring, msg: can.Message, command: Any, result: CycleResult, now: float,
+              side: SideCounters, origin: float, received: float) -> tuple[float | None, str | None]:
+        """Encode, check and send the command's frame. Returns (frame latency in s when it was sent,
+        the checker's verdict when it refused the compensated frame and the planner's went instead)."""
         if not result.send:
             side.commands_dropped += 1
-            self._publish(record, received)
-            return
+            return None, None
         compensated = result.reason == ""   # as the core counted it; corrected below if not sent so
         data: bytes | None = None
         if compensated:
@@ -537,9 +554,9 @@ class GatewayLoop:
                 side.compensated_not_sent += 1
                 compensated = False
         if data is None:                # pass-through: the planner's own value
-            data = self._passthrough_data(w, command, side, record, received)
+            data = self._passthrough_data(w, command, side)
             if data is None:
-                return
+                return None, None
         # The independent last line: every frame is checked against the planner frame it answers.
         self._command_seq += 1
         seq = self._command_seq
@@ -548,8 +565,9 @@ class GatewayLoop:
             side.commands_dropped += 1
             if compensated:
                 side.compensated_not_sent += 1
-            self._publish(record, received)
-            return
+            return None, None
+        checker = self.checker
+        refused: str | None = None
         verdict = checker.check(msg.data, data, origin, self.clock(), planner_seq=seq,
                                 command_time=now, passthrough=not compensated)
         if verdict is not None and compensated and verdict not in ("stale", "duplicate"):
@@ -557,11 +575,10 @@ class GatewayLoop:
             side.checker_passthrough += 1
             side.compensated_not_sent += 1
             compensated = False
-            if record is not None:
-                record.update(u=command.u2, u1=0.0, mode="passthrough", reason="checker", checker=verdict)
-            data = self._passthrough_data(w, command, side, record, received)
+            refused = verdict
+            data = self._passthrough_data(w, command, side)
             if data is None:
-                return
+                return None, refused
             verdict = checker.check(msg.data, data, origin, self.clock(), planner_seq=seq,
                                     command_time=now, passthrough=True)
         if verdict is not None:         # stale or repeated answer, or a broken pass-through: nothing
@@ -569,31 +586,27 @@ class GatewayLoop:
             side.commands_dropped += 1
             if compensated:
                 side.compensated_not_sent += 1
-            self._publish(record, received)
-            return
+            return None, refused
         out = can.Message(arbitration_id=w.command_out_key[0], is_extended_id=w.command_out_extended,
                           data=data, is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch)
-        if self._send(self.vehicle_bus, out, side, forwarded=False):
-            latency = time.perf_counter() - received
-            self.latency_last_s = latency
-            if latency > self.latency_max_s:
-                self.latency_max_s = latency
-            self._publish(record, received, latency)
-        else:
+        if not self._send(self.vehicle_bus, out, side, forwarded=False):
             side.commands_dropped += 1
             if compensated:
                 side.compensated_not_sent += 1
-            self._publish(record, received)
+            return None, refused
+        latency = time.perf_counter() - received
+        self.latency_last_s = latency
+        if latency > self.latency_max_s:
+            self.latency_max_s = latency
+        return latency, refused
 
-    def _passthrough_data(self, w: Wiring, command: Any, side: SideCounters, record: dict | None,
-                          received: float) -> bytes | None:
+    def _passthrough_data(self, w: Wiring, command: Any, side: SideCounters) -> bytes | None:
         """The planner's own command re-encoded for command_out, or None (counted) if it cannot be."""
         try:
             return w.codec.encode_command(command.u2, command)
         except FrameError as exc:
             side.bad(f"encode_{exc.reason}")
             side.commands_dropped += 1
-            self._publish(record, received)
             return None
 
     def _send(self, bus: can.BusABC, msg: can.Message, side: SideCounters, forwarded: bool) -> bool:
@@ -611,9 +624,7 @@ class GatewayLoop:
             side.frames_out += 1
         return True
 
-    def _publish(self, record: dict | None, received: float, latency: float | None = None) -> None:
-        if record is None:
-            return
+    def _publish(self, record: dict, received: float, latency: float | None = None) -> None:
         if latency is not None:
             record["latency_s"] = latency
         try:

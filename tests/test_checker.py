@@ -14,7 +14,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbw_gateway import checker as checker_module
 from dbw_gateway.checker import LATCH_S, CheckerLimits, OutputChecker
 from tests.conftest import DBC_PATH
 
@@ -399,13 +398,13 @@ def test_the_audited_planner_frame_is_read_once_and_only_for_the_same_payload(mo
     planner = frame(CMD_IN, 100, COUNT=7)
     c.audit_counter(bytearray(planner))                   # the loop hands python-can's bytearray
     reads: list[bytes] = []
-    original = checker_module._raw
-
-    def counting(message, data):
-        reads.append(bytes(data))
-        return original(message, data)
-
-    monkeypatch.setattr(checker_module, "_raw", counting)
+    # count cantools' decodes on the checker's own message objects (the compiled checker binds its
+    # module functions early, so the count is taken below it, where both builds call)
+    for message in {id(c._in): c._in, id(c._out): c._out}.values():
+        def counting(data, *args, _original=message.decode, **kwargs):
+            reads.append(bytes(data))
+            return _original(data, *args, **kwargs)
+        monkeypatch.setattr(message, "decode", counting)
     assert c.check(bytearray(planner), frame(CMD_OUT, 100, COUNT=7), 1.0, 1.0, planner_seq=1,
                    command_time=1.0, passthrough=True) is None
     assert reads == [frame(CMD_OUT, 100, COUNT=7)]        # the planner frame came from the audit
