@@ -8,14 +8,20 @@ cantools, numpy, Zenoh bindings: tens of thousands), a pause of milliseconds at 
 `gc.freeze()` after start-up moves everything built so far out of the collector's sight, so later
 collections only see what the cycles themselves allocate. (3) The kernel scheduler: with other
 processes busy on every core, a woken thread waits for its time slice; SCHED_FIFO (or a lower nice
-value) puts the gateway's threads first. The first two are always applied; the scheduler only on
-request and only where the system allows it (it never makes the daemon fail).
+value) puts the gateway's threads first. (4) Idle states: on a machine that is otherwise idle, a
+core left idle between commands drops into a power-saving state and wakes slowly, with cold caches:
+the same command costs several times its warm time (docs/performance.md). `cpu_latency_us=N` asks
+the kernel's PM QoS (/dev/cpu_dma_latency, held open for the process's life) to keep every core in
+idle states that wake within N µs; 0 keeps them polling, at the price of power and heat (the cores
+never rest), so it is opt-in. The first two are always applied; the scheduler and PM QoS only on
+request and only where the system allows it (they never make the daemon fail).
 
 Opt-in, by environment (by hand, or the shipped systemd unit: `sched=fifo:40` with LimitRTPRIO=40,
 so a refusal is a warning here and never a failed start; see docs/performance.md):
 
     DBW_GATEWAY_REALTIME="sched=fifo:50 cpus=1"      # SCHED_FIFO priority 50, pinned to CPU 1
     DBW_GATEWAY_REALTIME="nice=-5"                   # stay SCHED_OTHER, nice -5
+    DBW_GATEWAY_REALTIME="sched=fifo:40 cpu_latency_us=0"   # and no deep idle states while running
     DBW_GATEWAY_REALTIME="switch_ms=5 gc_freeze=off" # the interpreter's defaults (for A/B benchmarks)
 
 Scheduler and affinity are set on every thread the process has at the call (Zenoh's and
@@ -43,6 +49,11 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 # SCHED_FIFO/RR priority when none is given: below the kernel's threaded interrupt handlers (FIFO 50
 # by default), so the CAN driver's own interrupt thread still runs before us.
 DEFAULT_RT_PRIORITY = 40
+# The kernel's PM QoS request for CPU wake-up latency: a 32-bit µs value written to this file holds
+# while the file stays open (Documentation/power/pm_qos_interface.rst).
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+_KEYS = "sched, cpus, nice, switch_ms, gc_freeze, cpu_latency_us"
+_pm_qos_fd: int | None = None       # this process's open PM QoS request, if any
 _POLICIES = {"fifo": "SCHED_FIFO", "rr": "SCHED_RR", "other": "SCHED_OTHER"}
 
 
@@ -56,6 +67,7 @@ class RealtimeSettings:
     priority: int = 0                  # 1-99 for fifo/rr
     cpus: frozenset[int] | None = None
     nice: int | None = None
+    cpu_latency_us: int | None = None  # PM QoS wake-up latency bound for every core; None = no request
 
 
 def parse(text: str) -> RealtimeSettings:
@@ -64,7 +76,7 @@ def parse(text: str) -> RealtimeSettings:
     for item in text.split():
         key, sep, value = item.partition("=")
         if not sep or not value:
-            raise UserError(f"{ENV}: '{item}' is not key=value (keys: sched, cpus, nice, switch_ms, gc_freeze)")
+            raise UserError(f"{ENV}: '{item}' is not key=value (keys: {_KEYS})")
         try:
             if key == "sched":
                 name, _, prio = value.partition(":")
@@ -89,8 +101,12 @@ def parse(text: str) -> RealtimeSettings:
                 if value not in ("on", "off", "1", "0"):
                     raise ValueError("gc_freeze must be on or off")
                 values["gc_freeze"] = value in ("on", "1")
+            elif key == "cpu_latency_us":
+                values["cpu_latency_us"] = int(value)
+                if not 0 <= values["cpu_latency_us"] <= 2_000_000_000:
+                    raise ValueError("cpu_latency_us must be 0 or more (µs)")
             else:
-                raise ValueError("unknown key (keys: sched, cpus, nice, switch_ms, gc_freeze)")
+                raise ValueError(f"unknown key (keys: {_KEYS})")
         except ValueError as exc:
             raise UserError(f"{ENV}: {item}: {exc}") from None
     return RealtimeSettings(**values)
@@ -170,12 +186,46 @@ def apply(settings: RealtimeSettings) -> list[str]:
             note(_for_every_thread(what, lambda tid: os.sched_setscheduler(tid, policy, param)))
         except (PermissionError, AttributeError) as exc:
             refused(what, exc)
+    if settings.cpu_latency_us is not None:
+        what = f"PM QoS CPU wake-up latency ≤ {settings.cpu_latency_us} µs"
+        try:
+            hold_cpu_latency(settings.cpu_latency_us)
+            note(f"{what} ({PM_QOS_DEVICE} held open)")
+        except OSError as exc:
+            refused(what, exc)
     if settings.gc_freeze:
         gc.collect()
         gc.freeze()
         note(f"gc.freeze: {gc.get_freeze_count()} start-up objects out of the collector's sight")
     note(describe_scheduling())
     return applied
+
+
+def hold_cpu_latency(microseconds: int) -> None:
+    """Ask PM QoS to keep wake-up latency of every core ≤ `microseconds` until release or exit.
+
+    A second call replaces this process's request. Raises OSError (no such device, no permission:
+    the file is root's unless a udev rule grants it).
+    """
+    global _pm_qos_fd
+    fd = os.open(PM_QOS_DEVICE, os.O_WRONLY)
+    try:
+        os.write(fd, int(microseconds).to_bytes(4, sys.byteorder, signed=True))
+    except OSError:
+        os.close(fd)
+        raise
+    release_cpu_latency()
+    _pm_qos_fd = fd
+
+
+def release_cpu_latency() -> bool:
+    """Withdraw this process's PM QoS request (closing the file does it). True if one was held."""
+    global _pm_qos_fd
+    if _pm_qos_fd is None:
+        return False
+    os.close(_pm_qos_fd)
+    _pm_qos_fd = None
+    return True
 
 
 def describe_scheduling() -> str:

@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from dbw_gateway import realtime
 from dbw_gateway.errors import UserError
 from dbw_gateway.realtime import (
     DEFAULT_RT_PRIORITY,
@@ -18,6 +19,7 @@ from dbw_gateway.realtime import (
     apply,
     apply_from_environment,
     parse,
+    release_cpu_latency,
 )
 
 
@@ -57,11 +59,47 @@ def test_parse_every_key() -> None:
     ("sched=deadline", "sched=deadline"), ("sched=fifo:0", "priority"), ("sched=fifo:100", "priority"),
     ("cpus=3-1", "cpus=3-1"), ("cpus=x", "cpus=x"), ("nice=-21", "nice"), ("switch_ms=0", "switch_ms"),
     ("gc_freeze=maybe", "gc_freeze"), ("turbo=1", "turbo"), ("fifo", "fifo"),
+    ("cpu_latency_us=-1", "cpu_latency_us"), ("cpu_latency_us=fast", "cpu_latency_us"),
 ])
 def test_a_malformed_value_is_a_user_error_naming_the_variable(text: str, names: str) -> None:
     with pytest.raises(UserError) as err:
         parse(text)
     assert ENV in str(err.value) and names in str(err.value)
+
+
+def test_cpu_latency_parses_and_defaults_to_no_request() -> None:
+    assert parse("").cpu_latency_us is None
+    assert parse("cpu_latency_us=0").cpu_latency_us == 0
+    assert parse("sched=fifo:40 cpu_latency_us=20").cpu_latency_us == 20
+
+
+def _pm_qos_target() -> int:
+    """The kernel's current CPU wake-up latency target, read back from the PM QoS device."""
+    with open(realtime.PM_QOS_DEVICE, "rb") as f:
+        return int.from_bytes(f.read(4), sys.byteorder, signed=True)
+
+
+@pytest.mark.skipif(not os.access(realtime.PM_QOS_DEVICE, os.R_OK | os.W_OK),
+                    reason="no PM QoS device this process may write (root's, or absent)")
+def test_cpu_latency_request_holds_while_the_process_runs_and_is_withdrawn() -> None:
+    before = _pm_qos_target()
+    try:
+        lines = apply(RealtimeSettings(switch_interval_s=None, gc_freeze=False, cpu_latency_us=7))
+        assert any(line.startswith("PM QoS CPU wake-up latency ≤ 7 µs") for line in lines), lines
+        assert _pm_qos_target() == min(7, before)       # the kernel takes the strictest request
+        apply(RealtimeSettings(switch_interval_s=None, gc_freeze=False, cpu_latency_us=3))
+        assert _pm_qos_target() == min(3, before)       # replaced, not added
+    finally:
+        assert release_cpu_latency()
+    assert _pm_qos_target() == before
+    assert not release_cpu_latency()
+
+
+def test_a_refused_cpu_latency_request_is_reported_not_raised(monkeypatch, tmp_path) -> None:
+    monkeypatch.setattr(realtime, "PM_QOS_DEVICE", str(tmp_path / "no-such-device"))
+    lines = apply(RealtimeSettings(switch_interval_s=None, gc_freeze=False, cpu_latency_us=0))
+    assert any(line.startswith("PM QoS CPU wake-up latency ≤ 0 µs: not applied") for line in lines), lines
+    assert not release_cpu_latency()
 
 
 def test_apply_sets_the_switch_interval_and_freezes_startup_objects(restore) -> None:

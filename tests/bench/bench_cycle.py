@@ -45,6 +45,7 @@ from tests.onnx_models import make_metadata, write_mlp_model  # noqa: E402
 SHIPPED_CONFIG = REPO / "config" / "gateway.yaml"
 T = 0.05
 WARMUP = 500
+PACE_S = 0.002      # idle before each command in the paced rows
 
 
 def frames(db, n: int) -> tuple[list[can.Message], list[can.Message], can.Message]:
@@ -156,6 +157,71 @@ def loop_cycles(cfg, commands, reports, gyro, cycles: int) -> tuple[np.ndarray, 
     return us(out), counters
 
 
+class _StampedBus(can.BusABC):
+    """The vehicle bus for the paced rows: a virtual bus that notes when each frame is sent."""
+
+    def __init__(self, channel: str):
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self.sent_ns = 0
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent_ns = time.perf_counter_ns()
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None):
+        return self._bus.recv(timeout), False
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+        super().shutdown()
+
+
+def paced_cycles(cfg, commands, reports, gyro, cycles: int, pace_s: float, rounds: int = 4) -> dict:
+    """Handle entry → the command's frame sent, with `pace_s` of sleep before each command (the
+    daemon idles between commands 20-50 ms apart; cores idle, caches cool). Blocks alternate
+    without and with a PM QoS request of 0 µs (realtime.hold_cpu_latency) where this process may
+    make one. Returns the samples per variant."""
+    from dbw_gateway import realtime
+
+    tag = uuid.uuid4().hex[:8]
+    planner, vehicle = can.Bus(interface="virtual", channel=f"p-{tag}"), _StampedBus(f"v-{tag}")
+    t = [0.0]
+    loop = build_gateway(cfg, planner, vehicle, clock=lambda: t[0])
+    variants = ["idle states as the system sets them"]
+    try:
+        realtime.hold_cpu_latency(0)
+        realtime.release_cpu_latency()
+        variants.append("PM QoS cpu_latency_us=0")
+    except OSError as exc:
+        print(f"  (no PM QoS request possible here: {exc})")
+    samples: dict[str, list[int]] = {v: [] for v in variants}
+    clock = time.perf_counter_ns
+    k = 0
+    try:
+        for _ in range(rounds):
+            for variant in variants:
+                if variant.startswith("PM QoS"):
+                    realtime.hold_cpu_latency(0)
+                for i in range(WARMUP // rounds + cycles // rounds):
+                    t[0] = k * T
+                    loop.handle(gyro, False)
+                    loop.handle(reports[k % len(reports)], False)
+                    time.sleep(pace_s)
+                    t0 = clock()
+                    loop.handle(commands[k % len(commands)], True)
+                    if i >= WARMUP // rounds:
+                        samples[variant].append(vehicle.sent_ns - t0)
+                    k += 1
+                realtime.release_cpu_latency()
+    finally:
+        realtime.release_cpu_latency()
+        loop.close()
+        planner.shutdown()
+        vehicle.shutdown()
+    return {v: us(np.array(x, dtype=np.int64)) for v, x in samples.items()}
+
+
 def allocation(cfg, commands, reports, gyro, cycles: int) -> tuple[float, dict[int, int]]:
     """Net memory blocks per cycle and the collector's collections over `cycles` cycles through
     `loop.handle` after a warm-up: what the cycle leaves behind for the garbage collector."""
@@ -256,6 +322,15 @@ def main() -> int:
                   f"gen2 {r['collections'][2]}")
             print(f"  core counters: {core}")
             shipped = name == "shipped"
+            if shipped:
+                cfg = load_config(config_path)
+                commands, reports, gyro = frames(cfg.database, WARMUP + cycles)
+                paced = paced_cycles(cfg, commands, reports, gyro, max(400, cycles // 10), PACE_S)
+                for i, (variant, x) in enumerate(paced.items()):
+                    print(f"  command to its frame sent, {PACE_S * 1e3:g} ms idle before each, {variant}: {summary(x)}")
+                    results.add(f"cycle.{name}{tag}.paced{'.pm_qos' if i else ''}.p50",
+                                f"command to frame sent after {PACE_S * 1e3:g} ms idle, {variant}, {build}, p50",
+                                pct(x, 50), "µs", table=False)
             floor_key = f"floor.onnx_1node_{width}"
             results.add(f"cycle.{name}{tag}.p50", f"cycle, {name} model ({r['nodes']} nodes), {build}, p50",
                         pct(r["whole"], 50), "µs", budget=15.0 if shipped else 25.0, floor=floor_key)
