@@ -524,20 +524,11 @@ class GatewayCore:
             residual.record(p.e_hat, p.u1, p.grid_t)
         if not self._supervised:
             return
-        obs = self._observation
-        obs.t = p.grid_t
-        obs.u2 = p.u2
-        obs.angle = p.angle
-        obs.yaw_rate_desired = p.gamma_d
-        obs.yaw_rate = p.yaw_rate
-        obs.speed = p.speed
-        obs.error = p.u2 - p.angle
-        obs.e_hat = p.e_hat
-        obs.u1_before_g = p.u1_before_g
-        obs.u1_applied = p.u1
-        obs.u1_shadow = p.u1_shadow
-        obs.planner_lateral_error = p.lateral_error
-        obs.reason = p.reason
+        obs = self._observation          # the grid cycle as the supervisor sees it, from the held command
+        obs.t, obs.u2, obs.angle, obs.error = p.grid_t, p.u2, p.angle, p.u2 - p.angle
+        obs.yaw_rate_desired, obs.yaw_rate, obs.speed = p.gamma_d, p.yaw_rate, p.speed
+        obs.e_hat, obs.u1_before_g, obs.u1_applied, obs.u1_shadow = p.e_hat, p.u1_before_g, p.u1, p.u1_shadow
+        obs.planner_lateral_error, obs.reason = p.lateral_error, p.reason
         said = self._supervisor.observe(obs)
         if said and said not in self.counters:
             said = "unstable"            # only known reasons are counted; any objection means out
