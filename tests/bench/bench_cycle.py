@@ -258,9 +258,10 @@ def allocation(cfg, commands, reports, gyro, cycles: int) -> tuple[float, dict[i
     return growth, {g: collections.count(g) for g in (0, 1, 2)}
 
 
-def bench(config_path: Path, cycles: int) -> dict:
+def bench(config_path: Path, cycles: int, paced: bool = False) -> dict:
     cfg = load_config(config_path)
     commands, reports, gyro = frames(cfg.database, WARMUP + cycles)
+    slept = paced_cycles(cfg, commands, reports, gyro, max(400, cycles // 10), PACE_S) if paced else {}
     whole, cpu_us = compute_cycles(cfg, commands, reports, gyro, cycles)
     handled, counters = loop_cycles(cfg, commands, reports, gyro, cycles)
     growth, collections = allocation(cfg, commands, reports, gyro, cycles)
@@ -270,7 +271,7 @@ def bench(config_path: Path, cycles: int) -> dict:
     lo, hi = np.tile(meta.input_min, meta.taps), np.tile(meta.input_max, meta.taps)
     x = (lo + (hi - lo) * rng.random(meta.input_width)).astype(np.float32)
     return {"whole": whole, "handle": handled, "cpu_us": cpu_us, "counters": counters,
-            "growth": growth, "collections": collections,
+            "growth": growth, "collections": collections, "paced": slept,
             "predict": time_predict(predictor, x, cycles), "meta": meta, "nodes": node_count(cfg.model.path),
             "path": cfg.model.path}
 
@@ -301,7 +302,7 @@ def main() -> int:
         rows = [("shipped", SHIPPED_CONFIG), ("synthetic", synthetic_config(tmp))]
         floors: dict[int, np.ndarray] = {}
         for name, config_path in rows:
-            r = bench(config_path, cycles)
+            r = bench(config_path, cycles, paced=name == "shipped")
             width = r["meta"].input_width
             if width not in floors:
                 floor_path = one_node_model(tmp / f"floor_{width}.onnx", width)
@@ -323,10 +324,7 @@ def main() -> int:
             print(f"  core counters: {core}")
             shipped = name == "shipped"
             if shipped:
-                cfg = load_config(config_path)
-                commands, reports, gyro = frames(cfg.database, WARMUP + cycles)
-                paced = paced_cycles(cfg, commands, reports, gyro, max(400, cycles // 10), PACE_S)
-                for i, (variant, x) in enumerate(paced.items()):
+                for i, (variant, x) in enumerate(r["paced"].items()):
                     print(f"  command to its frame sent, {PACE_S * 1e3:g} ms idle before each, {variant}: {summary(x)}")
                     results.add(f"cycle.{name}{tag}.paced{'.pm_qos' if i else ''}.p50",
                                 f"command to frame sent after {PACE_S * 1e3:g} ms idle, {variant}, {build}, p50",
