@@ -261,3 +261,37 @@ def test_a_simulator_frame_copies_as_python_can_copies_a_message():
     finally:
         bus_a.shutdown()
         bus_b.shutdown()
+
+
+def test_lockstep_without_forwarding_drives_the_same_to_the_bit():
+    """lockstep_gateway turns user-space forwarding off (nothing simulated reads a forwarded frame):
+    the compensated run, its cycle records and the ECU's frames are those of the forwarding loop."""
+    from dbw_gateway.adaptation import AdaptationSettings
+    from dbw_gateway.config import load_config
+    from dbw_gateway.evaluate.runner import RecordCollector
+    from dbw_gateway.loop import build_gateway
+    from dbw_gateway.sim.params import PlannerParams
+    from dbw_gateway.sim.runner import lockstep_gateway
+
+    config = dataclasses.replace(load_config(DEFAULT_CONFIG), adaptation=AdaptationSettings(enabled=False))
+    assert config.bridge.forward and config.model is not None
+    params = SimParams(planner=PlannerParams(publish_lateral_error=True))    # PlannerStatus frames too
+    runs = {}
+    for forward in (True, False):
+        collector = RecordCollector()
+
+        def factory(planner_bus, vehicle_bus, clock, forward=forward, collector=collector):
+            if forward:
+                return build_gateway(config, planner_bus, vehicle_bus, clock=clock, telemetry=collector)
+            return lockstep_gateway(config, planner_bus, vehicle_bus, clock, telemetry=collector)
+
+        result = run_lockstep(get_scenario("dlc"), SimSettings(seed=2, params=params, max_duration_s=12.0),
+                              gateway_factory=factory)
+        runs[forward] = (result, [{k: v for k, v in r.items() if k != "latency_s"} for r in collector.records])
+    (on, on_records), (off, off_records) = runs[True], runs[False]
+    assert on.frames["planner_received"] > 1000 and off.frames["planner_received"] == 0
+    assert on.frames["ecu_received"] == off.frames["ecu_received"] == on.frames["planner_sent"] // 2  # + status
+    assert sum(r["u1"] != 0.0 for r in on_records) > 100            # the correction ran
+    assert on_records == off_records
+    for name in ("x", "y", "yaw", "u", "sw_angle_true", "lateral_error"):
+        assert np.array_equal(getattr(on, name), getattr(off, name)), name

@@ -155,7 +155,7 @@ def calibrate_plant(task: CalibrationTask) -> Calibration:
 
 def _record(task: CalibrationTask, folder: Path, config, config_path: Path) -> list[Path]:
     """The plant's shadow-mode drives (kept: a calibration with other settings reuses the same drives)."""
-    from ..sim.runner import run_lockstep
+    from ..sim.runner import lockstep_gateway, run_lockstep
     from .runner import sim_inputs
 
     vehicle, actuator, delay = task.key
@@ -171,9 +171,7 @@ def _record(task: CalibrationTask, folder: Path, config, config_path: Path) -> l
         log = folder / f"shadow-road{road}.blf"
 
         def factory(planner_bus, vehicle_bus, clock, config=config):
-            from ..loop import build_gateway
-
-            return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
+            return lockstep_gateway(config, planner_bus, vehicle_bus, clock)
 
         run_lockstep(scenario, settings, gateway_factory=factory, log_path=log)
     done.write_text(json.dumps(_recording_inputs(task), indent=2))

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from ..config import GatewayConfig, load_config, validate_model_file
-from ..loop import build_gateway
 from .metrics import RunMetrics, run_metrics
 
 ORIGINAL = "original"
@@ -186,14 +185,13 @@ def _limits(case: Case, scenario, settings):
 def run_variant(case: Case, variant: Variant, config_path: Path,
                 base: GatewayConfig | None = None) -> RunOutcome:
     """Drive `case` with the real gateway loop configured as `variant` between planner and ECU."""
-    from ..sim.runner import run_lockstep
+    from ..sim.runner import lockstep_gateway, run_lockstep
 
     config = config_for(variant, config_path, base)
     collector = RecordCollector()
 
     def factory(planner_bus, vehicle_bus, clock):
-        return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock,
-                             telemetry=collector)
+        return lockstep_gateway(config, planner_bus, vehicle_bus, clock, telemetry=collector)
 
     scenario, settings = sim_inputs(case, config_path)
     result = run_lockstep(scenario, settings, gateway_factory=factory)

@@ -6,6 +6,7 @@ import datetime as _dt
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -106,7 +107,7 @@ def write_report(out_dir: Path, summary: dict, pca_unscaled, pca_standardised) -
     from .pca import markdown_table
     from .table2 import label, table2_markdown
 
-    delay = dict(summary["delay"], dataset_name="these logs")
+    delay: dict[str, Any] = {**summary["delay"], "dataset_name": "these logs"}
     plot_delay(delay, out_dir / "fig7_delay.png")
     plot_pca(pca_unscaled, pca_standardised, out_dir / "table1_pca.png")
     ours, xcorr = delay["ours"], delay["xcorr"]

@@ -67,9 +67,8 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
     from ..config import load_config
     from ..evaluate.metrics import run_metrics
     from ..evaluate.runner import RecordCollector, Variant, variant_config
-    from ..loop import build_gateway
     from ..sim.params import EcuParams, PlannerParams, SimParams
-    from ..sim.runner import run_lockstep, settings_from_config
+    from ..sim.runner import lockstep_gateway, run_lockstep, settings_from_config
     from ..sim.scenarios import get_scenario
 
     if not seeds:
@@ -92,8 +91,7 @@ def closed_loop_estimate(config_path: Path, models: dict[str, Path | None], fit:
             collector = RecordCollector()
 
             def factory(planner_bus, vehicle_bus, clock, config=config, collector=collector):
-                return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock,
-                                     telemetry=collector)
+                return lockstep_gateway(config, planner_bus, vehicle_bus, clock, telemetry=collector)
 
             settings = settings_from_config(config_path, seed=seed, model="st", params=params)
             result = run_lockstep(get_scenario(SCENARIO), settings, gateway_factory=factory)

@@ -191,7 +191,7 @@ def _configured_gateway_factory(config_path: Path, model: bool = True, publisher
     """The gateway of the config (`model`: with its model, else pass-through); with `publishers`, its
     telemetry publisher too (appended there, for the caller to close after the run)."""
     from ..config import load_config
-    from ..loop import build_gateway
+    from .runner import lockstep_gateway
 
     config = load_config(config_path, validate_model=model)
     if publishers is not None:
@@ -204,7 +204,7 @@ def _configured_gateway_factory(config_path: Path, model: bool = True, publisher
                      telemetry.zenoh_config)     # a bad endpoint or file fails before the run
 
     def factory(planner_bus, vehicle_bus, clock):
-        gateway = build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
+        gateway = lockstep_gateway(config, planner_bus, vehicle_bus, clock)
         if publishers is not None:
             from ..telemetry.publisher import make_telemetry
 

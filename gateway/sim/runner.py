@@ -2,10 +2,11 @@
 
 Per plant step (dt = 10 ms): the planner sends its command (every T = 50 ms) on the planner bus →
 `gateway.poll()` → the ECU reads the vehicle bus → ECU and vehicle advance → the sensors send the
-reports due → `gateway.poll()` forwards them to the planner side. The gateway is whatever
-`gateway_factory(planner_bus, vehicle_bus, clock)` returns (the real `GatewayLoop`, pass-through or
-compensated); `clock` is simulated time, so a run depends only on its settings and seed. Each run gets
-its own virtual channel names, so runs in parallel threads or processes never cross-talk.
+reports due → `gateway.poll()` hands them to the gateway. The gateway is whatever
+`gateway_factory(planner_bus, vehicle_bus, clock)` returns (the real `GatewayLoop` built by
+`lockstep_gateway`, pass-through or compensated); `clock` is simulated time, so a run depends only on
+its settings and seed. Each run gets its own virtual channel names, so runs in parallel threads or
+processes never cross-talk.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import os
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 import numpy as np
@@ -26,6 +27,10 @@ from .. import resources
 from .logs import PLANNER_CHANNEL, VEHICLE_CHANNEL, open_can_log, write_trajectory_csv
 from .plant import Plant, SimSettings, body_corners
 from .scenarios import Scenario
+
+if TYPE_CHECKING:
+    from ..config import GatewayConfig
+    from ..loop import GatewayLoop, Telemetry
 
 
 class PollableGateway(Protocol):
@@ -42,22 +47,29 @@ _run_ids = itertools.count()
 
 
 class ForwardingBridge:
-    """Plain frame forwarding both ways: the no-gateway reference tests and benchmarks ask for by name."""
+    """Plain frame forwarding: the no-gateway reference tests and benchmarks ask for by name.
 
-    def __init__(self, planner_bus: can.BusABC, vehicle_bus: can.BusABC) -> None:
+    `to_planner=False` relays only the planner's frames to the vehicle bus and reads (and drops)
+    what arrives there: the bus work of the lockstep gateway, which forwards nothing
+    (`lockstep_gateway`), without the gateway.
+    """
+
+    def __init__(self, planner_bus: can.BusABC, vehicle_bus: can.BusABC, to_planner: bool = True) -> None:
         self.planner_bus = planner_bus
         self.vehicle_bus = vehicle_bus
+        self.to_planner = to_planner
 
     def poll(self, timeout: float = 0.0, only: str | None = None) -> int:
         n = 0
-        pairs: tuple[tuple[can.BusABC, can.BusABC], ...] = (
-            (self.vehicle_bus, self.planner_bus), (self.planner_bus, self.vehicle_bus))
+        pairs: tuple[tuple[can.BusABC, can.BusABC | None], ...] = (
+            (self.vehicle_bus, self.planner_bus if self.to_planner else None), (self.planner_bus, self.vehicle_bus))
         if only is not None:
             pairs = (pairs[0],) if only == "vehicle" else (pairs[1],)
         for src, dst in pairs:
             msg = src.recv(0.0)
             while msg is not None:
-                dst.send(msg)
+                if dst is not None:
+                    dst.send(msg)
                 n += 1
                 msg = src.recv(0.0)
         return n
@@ -68,15 +80,40 @@ def bridge_factory(planner_bus: can.BusABC, vehicle_bus: can.BusABC, clock) -> F
     return ForwardingBridge(planner_bus, vehicle_bus)
 
 
+def relay_factory(planner_bus: can.BusABC, vehicle_bus: can.BusABC, clock) -> ForwardingBridge:
+    """The planner's frames relayed to the vehicle bus, the reports read and dropped (a floor)."""
+    del clock
+    return ForwardingBridge(planner_bus, vehicle_bus, to_planner=False)
+
+
+def lockstep_gateway(config: GatewayConfig, planner_bus: can.BusABC, vehicle_bus: can.BusABC,
+                     clock: Callable[[], float], telemetry: Telemetry | None = None) -> GatewayLoop:
+    """The real gateway loop as lockstep runs use it: `config` with user-space forwarding off.
+
+    Why: nothing on the simulated buses reads a forwarded frame (the planner takes its pose from the
+    INS and the ECU only its command frame), yet forwarding every report to the planner side and
+    draining it there cost about a third of a pass-through run (docs/performance.md, Session 11).
+    With forwarding off the loop is the one a car whose kernel forwards (`dbw-gateway cangw`) runs,
+    and every trajectory and cycle record is the same to the bit (tests/test_sim_runner.py). The
+    forwarding path itself is exercised by the loop, daemon and real-time tests.
+    """
+    from ..config import BridgeConfig
+    from ..loop import build_gateway
+
+    if config.bridge.forward:
+        config = replace(config, bridge=BridgeConfig(forward=False))
+    return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock,
+                         telemetry=telemetry)
+
+
 def passthrough_gateway_factory(config_path: str | Path = DEFAULT_CONFIG) -> GatewayFactory:
     """The real `GatewayLoop` from `config_path` with no model: every command passes through unchanged."""
     from ..config import load_config
-    from ..loop import build_gateway
 
     config = load_config(config_path, validate_model=False)
 
     def factory(planner_bus: can.BusABC, vehicle_bus: can.BusABC, clock) -> PollableGateway:
-        return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock)
+        return lockstep_gateway(config, planner_bus, vehicle_bus, clock)
 
     return factory
 

@@ -1,11 +1,13 @@
 """Real-time factor of the lockstep simulator on the ISO double lane change (24 s of driving at 30 km/h).
 
 Target (README benchmarks): single-track model ≥ 50× real time on one core, with the real gateway loop in
-pass-through between planner and ECU on virtual buses. Also printed: the plain forwarding bridge
-instead of the gateway, the multi-body model, logging to .blf, and the rich-excitation drive.
+pass-through between planner and ECU on virtual buses. Also printed: the command relay and the plain
+forwarding bridge instead of the gateway, the multi-body model, logging to .blf, and the rich drive.
 The wall time counts the run loop (not building the gateway). Pin to one core with `taskset -c 0`.
-Targets (issue 13): single-track ≥ 100×, multi-body ≥ 40× real time. Floors: the plain forwarding bridge
-(the buses and the plant, nothing of the gateway) and the plant alone (planner, ECU, vehicle model and
+Targets (issue 13): single-track ≥ 100×, multi-body ≥ 40× real time. The lockstep gateway forwards
+nothing (`lockstep_gateway`: nothing simulated reads a forwarded frame). Floors: the command relay (the
+planner's frames relayed, the reports read and dropped: the same bus work, nothing of the gateway), the
+plain forwarding bridge (both ways, as the gateway forwarded before) and the plant alone (planner, ECU, vehicle model and
 sensors stepped in the same order, the planner's frame handed straight to the ECU: no bus, no gateway),
 which bounds what any gateway could reach.
 Run: python tests/bench/bench_sim.py [--json PATH] [--quick]   (from the repository root)
@@ -24,7 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from dbw_gateway.sim.plant import Plant, SimSettings  # noqa: E402
-from dbw_gateway.sim.runner import bridge_factory, run_lockstep  # noqa: E402
+from dbw_gateway.sim.runner import bridge_factory, relay_factory, run_lockstep  # noqa: E402
 from dbw_gateway.sim.scenarios import get_scenario  # noqa: E402
 from tests.bench.common import Results, arguments, load_line  # noqa: E402
 
@@ -71,12 +73,16 @@ def main() -> int:
     results = Results("bench_sim")
     affinity = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     print(f"python {sys.version.split()[0]}, cpus allowed {affinity}; {load_line()}")
-    st = measure("dlc st, gateway loop pass-through", "dlc", repeats)
-    bridge = measure("dlc st, plain forwarding bridge", "dlc", repeats, gateway_factory=bridge_factory)
+    st = measure("dlc st, gateway loop pass-through, no forwarding", "dlc", repeats)
+    relay = measure("dlc st, command relay (reports read, dropped)", "dlc", repeats,
+                    gateway_factory=relay_factory)
+    bridge = measure("dlc st, plain forwarding bridge, both ways", "dlc", repeats, gateway_factory=bridge_factory)
     st_plant = plant_alone("dlc st, plant alone (no bus, no gateway)", "dlc", "st", repeats)
     results.add("sim.st", "lockstep simulation, single-track, real gateway loop", st, "x real time",
-                budget=100.0, at_least=True, floor="sim.st_bridge")
-    results.add("sim.st_bridge", "lockstep simulation, single-track, plain forwarding bridge", bridge, "x real time")
+                budget=100.0, at_least=True, floor="sim.st_relay")
+    results.add("sim.st_relay", "lockstep simulation, single-track, command relay (no gateway)", relay, "x real time")
+    results.add("sim.st_bridge", "lockstep simulation, single-track, plain forwarding bridge", bridge, "x real time",
+                table=False)
     results.add("sim.st_plant", "single-track plant alone (no bus, no gateway)", st_plant, "x real time",
                 table=False)
     if not args.quick:
