@@ -60,7 +60,9 @@ def main() -> int:
             factors[j].append(results[j].realtime_factor)
             cpu_factors[j].append(cpu_factor)
         a, b = results[0], results[1]
-        same = a.frames == b.frames and all(
+        # planner_received counts what the gateway forwarded to the planner side, which lockstep
+        # runs stopped doing (lockstep_gateway); every other count must agree
+        same = _counts(a.frames) == _counts(b.frames) and all(
             np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
             for f, v in vars(a).items() if isinstance(v, np.ndarray))
         if not same:
@@ -82,6 +84,10 @@ def main() -> int:
     print(f"  B/A on CPU time per pair {' '.join(f'{r:.2f}' for r in cpu_ratios)}; "
           f"median {statistics.median(cpu_ratios):.3f}")
     return 0
+
+
+def _counts(frames: dict[str, int]) -> dict[str, int]:
+    return {name: n for name, n in frames.items() if name != "planner_received"}
 
 
 if __name__ == "__main__":
