@@ -295,3 +295,16 @@ def test_lockstep_without_forwarding_drives_the_same_to_the_bit():
     assert on_records == off_records
     for name in ("x", "y", "yaw", "u", "sw_angle_true", "lateral_error"):
         assert np.array_equal(getattr(on, name), getattr(off, name)), name
+
+
+def test_lockstep_config_turns_only_forwarding_off():
+    from dbw_gateway.config import load_config
+    from dbw_gateway.evaluate import warmup
+    from dbw_gateway.sim.runner import lockstep_config
+
+    config = load_config(DEFAULT_CONFIG, validate_model=False)
+    off = lockstep_config(config)
+    assert config.bridge.forward and not off.bridge.forward
+    assert dataclasses.replace(off, bridge=config.bridge) == config
+    assert lockstep_config(off) is off
+    assert warmup._build_wiring(config).forward is False      # the warm-up's shared loop as well

@@ -112,9 +112,10 @@ class _OffsetClock:
 def _drive(case: Case, config: GatewayConfig, config_path: Path, wiring, offset: float):
     """One lockstep run with the loop built on `wiring` (its core), the clock shifted by `offset`."""
     from ..loop import GatewayLoop
-    from ..sim.runner import run_lockstep
+    from ..sim.runner import lockstep_config, run_lockstep
 
     collector = RecordCollector()
+    config = lockstep_config(config)
 
     def factory(planner_bus, vehicle_bus, clock):
         return GatewayLoop(config, None, planner_bus, vehicle_bus, telemetry=collector,
@@ -126,9 +127,11 @@ def _drive(case: Case, config: GatewayConfig, config_path: Path, wiring, offset:
 
 
 def _build_wiring(config: GatewayConfig):
+    """The wiring a warm-up and the drives after it share, built as lockstep runs build theirs."""
+    from ..sim.runner import lockstep_config
     from ..wiring import build_wiring
 
-    return build_wiring(config)
+    return build_wiring(lockstep_config(config))
 
 
 def warmup_summary(records: list[dict], duration_s: float, completed: bool, state: dict,

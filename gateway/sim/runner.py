@@ -86,23 +86,27 @@ def relay_factory(planner_bus: can.BusABC, vehicle_bus: can.BusABC, clock) -> Fo
     return ForwardingBridge(planner_bus, vehicle_bus, to_planner=False)
 
 
-def lockstep_gateway(config: GatewayConfig, planner_bus: can.BusABC, vehicle_bus: can.BusABC,
-                     clock: Callable[[], float], telemetry: Telemetry | None = None) -> GatewayLoop:
-    """The real gateway loop as lockstep runs use it: `config` with user-space forwarding off.
+def lockstep_config(config: GatewayConfig) -> GatewayConfig:
+    """`config` as lockstep runs use it: user-space forwarding off.
 
     Why: nothing on the simulated buses reads a forwarded frame (the planner takes its pose from the
     INS and the ECU only its command frame), yet forwarding every report to the planner side and
-    draining it there cost about a third of a pass-through run (docs/performance.md, Session 11).
+    draining it there is work in every step of every campaign run (docs/performance.md, Session 11).
     With forwarding off the loop is the one a car whose kernel forwards (`dbw-gateway cangw`) runs,
     and every trajectory and cycle record is the same to the bit (tests/test_sim_runner.py). The
     forwarding path itself is exercised by the loop, daemon and real-time tests.
     """
     from ..config import BridgeConfig
+
+    return replace(config, bridge=BridgeConfig(forward=False)) if config.bridge.forward else config
+
+
+def lockstep_gateway(config: GatewayConfig, planner_bus: can.BusABC, vehicle_bus: can.BusABC,
+                     clock: Callable[[], float], telemetry: Telemetry | None = None) -> GatewayLoop:
+    """The real gateway loop of `config` as lockstep runs build it (`lockstep_config`)."""
     from ..loop import build_gateway
 
-    if config.bridge.forward:
-        config = replace(config, bridge=BridgeConfig(forward=False))
-    return build_gateway(config, planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock,
+    return build_gateway(lockstep_config(config), planner_bus=planner_bus, vehicle_bus=vehicle_bus, clock=clock,
                          telemetry=telemetry)
 
 
