@@ -119,3 +119,24 @@ def test_local_endpoint_maps_only_wildcards():
     assert common.local_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
     assert common.local_endpoint("tcp/[::]:7447") == "tcp/[::1]:7447"
     assert common.local_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
+
+
+def test_close_session_closes_a_real_session_and_gives_up_on_one_that_hangs(monkeypatch, capsys):
+    import threading
+
+    from dbw_gateway.telemetry.zenoh_session import open_session
+
+    session = open_session("peer", [], [], False, None, own_endpoints=True)
+    assert common.close_session("echo", session) is True
+    monkeypatch.setattr(common, "CLOSE_WAIT_S", 0.2)
+    release = threading.Event()
+
+    class Unanswered:                 # a close waiting on a peer that never answers
+        def close(self) -> None:
+            release.wait(10.0)
+
+    try:
+        assert common.close_session("record", Unanswered()) is False
+    finally:
+        release.set()
+    assert "record: the Zenoh session did not close within 0.2 s; exiting without it" in capsys.readouterr().err

@@ -13,6 +13,7 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -248,6 +249,36 @@ class Subscription:
     def close(self) -> None:
         with contextlib.suppress(Exception):   # the session may already be closed
             self._subscriber.undeclare()
+
+
+# How long a tool waits for its Zenoh session to close (after Ctrl-C or the end of its run) before it
+# exits anyway; the operating system closes the sockets with the process.
+CLOSE_WAIT_S = 5.0
+
+
+def close_session(tool: str, session: Any, subscription: Subscription | None = None,
+                  err: TextIO | None = None) -> bool:
+    """Undeclare and close in a daemon thread, waiting at most CLOSE_WAIT_S; False when it ran out.
+
+    Why: a close waits on the other side of the session's links, and a tool the user stopped must end
+    even when that side does not answer in time (seen in three of four full test-suite runs: `record`
+    still running 30 s after Ctrl-C). A second Ctrl-C during the wait ends it at once.
+    """
+    def close() -> None:
+        if subscription is not None:
+            subscription.close()
+        with contextlib.suppress(Exception):   # the session may already be closed
+            session.close()
+
+    thread = threading.Thread(target=close, name=f"{tool}-zenoh-close", daemon=True)
+    thread.start()
+    with contextlib.suppress(KeyboardInterrupt):
+        thread.join(CLOSE_WAIT_S)
+    if thread.is_alive():
+        print(f"{tool}: the Zenoh session did not close within {CLOSE_WAIT_S:g} s; exiting without it",
+              file=err or sys.stderr, flush=True)
+        return False
+    return True
 
 
 def add_run_args(parser: argparse.ArgumentParser) -> None:

@@ -141,8 +141,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         common.silence_broken_stdout(out)
         table = None
     finally:
-        subscription.close()
-        session.close()
+        common.close_session("echo", session, subscription, err)
     if table:
         table.draw()
     print(f"echo: {received} records on {key_expr}; {tracker.summary()}"

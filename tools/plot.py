@@ -158,8 +158,7 @@ def run(args: argparse.Namespace, err: TextIO | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        subscription.close()
-        session.close()
+        common.close_session("plot", session, subscription, err)
     if args.save is not None:
         figure.draw(window)
         figure.save(args.save)

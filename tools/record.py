@@ -259,8 +259,7 @@ def run(args: argparse.Namespace, err: TextIO | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        subscription.close()
-        session.close()
+        common.close_session("record", session, subscription, err)
         for f in sink.all_files():
             f.close()
     total = sum(per_key.values())

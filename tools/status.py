@@ -81,7 +81,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     except KeyboardInterrupt:
         replies = []
     finally:
-        session.close()
+        common.close_session("status", session, err=err)
     if not replies:
         print(f"status: no gateway answered on {key} within {args.timeout:g} s "
               f"(connect {', '.join(target.connect)}); is `dbw-gateway run` up with telemetry enabled?",
