@@ -261,8 +261,8 @@ def close_session(tool: str, session: Any, subscription: Subscription | None = N
     """Undeclare and close in a daemon thread, waiting at most CLOSE_WAIT_S; False when it ran out.
 
     Why: a close waits on the other side of the session's links, and a tool the user stopped must end
-    even when that side does not answer in time (seen in three of four full test-suite runs: `record`
-    still running 30 s after Ctrl-C). A second Ctrl-C during the wait ends it at once.
+    even when that side does not answer in time. A second Ctrl-C during the wait ends it at once.
+    (It did not cure the intermittent full-suite hang of `record` after Ctrl-C, whose cause is open.)
     """
     def close() -> None:
         if subscription is not None:
