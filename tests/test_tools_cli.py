@@ -6,26 +6,51 @@ import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 from dbw_gateway.cli import main as gateway_main
 from tests import telemetry_support as ts
 from tests.telemetry_support import REPO, endpoint, reaped, wait_until
 
 
-def tool_process(name: str, *argv: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", f"tools.{name}", *argv], cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+def tool_process(name: str, *argv: str, sigint: object = signal.default_int_handler) -> subprocess.Popen:
+    """The tool as a process; `sigint` is this process's SIGINT disposition while it starts the tool.
+
+    A caught SIGINT (the default here) gives the child the default disposition, however this test run
+    was started; SIG_IGN is inherited across exec, as when a shell script starts a background job.
+    """
+    previous = signal.signal(signal.SIGINT, sigint)
+    try:
+        return subprocess.Popen([sys.executable, "-m", f"tools.{name}", *argv], cwd=REPO, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
-def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(rig, tmp_path):
+def sigint_ignored(pid: int) -> bool:
+    """Whether the process ignores SIGINT (its SigIgn mask in /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigIgn:"):
+            return bool(int(line.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+    raise AssertionError(f"/proc/{pid}/status has no SigIgn line")
+
+
+@pytest.mark.parametrize("started", ["from a terminal", "as a script's background job"])
+def test_record_process_flushes_while_running_and_ctrl_c_ends_it_with_a_summary(rig, tmp_path, started):
     out = tmp_path / "live.jsonl"
-    proc = tool_process("record", "-o", str(out), "--key", "cycle", "--config", str(rig.config_path))
+    inherited = signal.SIG_IGN if started == "as a script's background job" else signal.default_int_handler
+    proc = tool_process("record", "-o", str(out), "--key", "cycle", "--config", str(rig.config_path),
+                        sigint=inherited)
     with reaped(proc):
         assert rig.wait_for_subscriber(timeout=15.0)
         rig.drive(20)
         # on disk while the recorder still runs: a crash now would lose nothing of these
         assert wait_until(lambda: out.exists() and len(out.read_text().splitlines()) == 20, timeout=3.0)
         assert proc.poll() is None
+        # the recorder catches SIGINT however it was started (a shell's ignore is not inherited into it)
+        assert not sigint_ignored(proc.pid)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=30)   # a loaded machine: the Zenoh close can take seconds
     assert proc.returncode == 0, stderr

@@ -261,8 +261,8 @@ def close_session(tool: str, session: Any, subscription: Subscription | None = N
     """Undeclare and close in a daemon thread, waiting at most CLOSE_WAIT_S; False when it ran out.
 
     Why: a close waits on the other side of the session's links, and a tool the user stopped must end
-    even when that side does not answer in time. A second Ctrl-C during the wait ends it at once.
-    (It did not cure the intermittent full-suite hang of `record` after Ctrl-C, whose cause is open.)
+    even when that side does not answer in time. A second Ctrl-C during the wait ends it at once (when
+    the caller holds StopOnSignals over the close).
     """
     def close() -> None:
         if subscription is not None:
@@ -324,13 +324,23 @@ def field_list(text: str) -> tuple[str, ...]:
     return fields
 
 
-class StopOnSigterm:
-    """Turn SIGTERM into KeyboardInterrupt (main thread only) so `kill` ends a tool like Ctrl-C."""
+class StopOnSignals:
+    """While the block runs, SIGINT and SIGTERM raise KeyboardInterrupt in the main thread.
 
-    def __enter__(self) -> StopOnSigterm:
-        self._previous = None
+    Ctrl-C, `kill` and a script's `kill -INT $pid` then end a tool the same way: files flushed, the
+    session closed, the summary printed. SIGINT is taken explicitly, as candump does, because a shell
+    starts a script's background job with SIGINT ignored, the ignore survives exec, and Python then
+    installs no Ctrl-C handler of its own: such a recorder would ignore `kill -INT` for ever.
+    SIGHUP is left alone, so `nohup` still works.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __enter__(self) -> StopOnSignals:
+        self._previous: dict[int, Any] = {}
         with contextlib.suppress(ValueError):   # not the main thread (a tool run inside a test)
-            self._previous = signal.signal(signal.SIGTERM, self._raise)
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._raise)
         return self
 
     @staticmethod
@@ -338,8 +348,8 @@ class StopOnSigterm:
         raise KeyboardInterrupt
 
     def __exit__(self, *exc_info: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
 
 
 def silence_broken_stdout(out: TextIO) -> None:

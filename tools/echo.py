@@ -119,8 +119,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     session = common.open_tool_session(target)
     subscription = common.Subscription(session, key_expr, decoder)
     received = 0
-    try:
-        with common.StopOnSigterm():
+    with common.StopOnSignals():
+        try:
             idle = table.maybe_draw if table else None
             for item in subscription.records(args.duration, args.count, idle):
                 received += 1
@@ -135,13 +135,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
                 else:
                     out.write(format_line(item.key, item.record, args.fields, args.deg) + "\n")
                     out.flush()
-    except KeyboardInterrupt:
-        pass
-    except BrokenPipeError:
-        common.silence_broken_stdout(out)
-        table = None
-    finally:
-        common.close_session("echo", session, subscription, err)
+        except KeyboardInterrupt:
+            pass
+        except BrokenPipeError:
+            common.silence_broken_stdout(out)
+            table = None
+        finally:
+            common.close_session("echo", session, subscription, err)
     if table:
         table.draw()
     print(f"echo: {received} records on {key_expr}; {tracker.summary()}"

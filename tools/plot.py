@@ -147,18 +147,18 @@ def run(args: argparse.Namespace, err: TextIO | None = None) -> int:
     received = 0
     session = common.open_tool_session(target)
     subscription = common.Subscription(session, key_expr, decoder)
-    try:
-        with common.StopOnSigterm():
+    with common.StopOnSignals():
+        try:
             for item in subscription.records(duration, args.count, redraw_if_due):
                 received += 1
                 event = tracker.observe(item.key, item.record)
                 if event:
                     print(f"plot: {event}", file=err, flush=True)
                 window.add(item.record)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        common.close_session("plot", session, subscription, err)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            common.close_session("plot", session, subscription, err)
     if args.save is not None:
         figure.draw(window)
         figure.save(args.save)

@@ -248,20 +248,20 @@ def run(args: argparse.Namespace, err: TextIO | None = None) -> int:
 
     session = common.open_tool_session(target)
     subscription = common.Subscription(session, key_expr, decoder)
-    try:
-        with common.StopOnSigterm():
+    with common.StopOnSignals():
+        try:
             for item in subscription.records(args.duration, args.count, flush_if_due):
                 event = tracker.observe(item.key, item.record)
                 if event:
                     print(f"record: {event}", file=err, flush=True)
                 sink.write(item.key, item.record, item.recv_unix)
                 per_key[item.key] = per_key.get(item.key, 0) + 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        common.close_session("record", session, subscription, err)
-        for f in sink.all_files():
-            f.close()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            common.close_session("record", session, subscription, err)
+            for f in sink.all_files():
+                f.close()
     total = sum(per_key.values())
     files = [str(p) for f in sink.all_files() for p in f.paths]
     counts = ", ".join(f"{k.rsplit('/', 1)[-1]} {n}" for k, n in sorted(per_key.items()))
