@@ -12,7 +12,7 @@ from __future__ import annotations
 from copy import deepcopy
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import can
 import cantools
@@ -73,17 +73,42 @@ class _MessageCodec:
         self._direct = not (message.is_multiplexed() or message.is_container)
         self._signals = list(message.signals)
         self._formats = create_encode_decode_formats(self._signals, self._length)
+        # Signals of one byte order (every message of the project's DBC): what encode_data does with
+        # numbers, each signal's own numeric_scaled_to_raw and the bit format of that byte order,
+        # without its per-call type checks and the pack of the other, empty, format. Equal to it to
+        # the byte (tests/test_sim_frames.py).
+        orders = {sig.byte_order for sig in self._signals}
+        self._pack = None
+        if self._direct and len(orders) == 1:
+            little = orders == {"little_endian"}
+            self._pack = (self._formats.little_endian if little else self._formats.big_endian).pack
+            self._order: Literal["little", "big"] = "little" if little else "big"
+            self._to_raw = {sig.name: sig.conversion.numeric_scaled_to_raw for sig in self._signals}
+            self._raw_zero = {name: to_raw(0) for name, to_raw in self._to_raw.items()}
 
     def encode(self, values_si: dict[str, float]) -> bytes:
-        data = dict(self._zero)
         specs = self.specs
+        if self._pack is not None:
+            raw = dict(self._raw_zero)
+            to_raw = self._to_raw
+            for name, value in values_si.items():
+                spec = specs[name]
+                v = value * spec.to_dbc
+                raw[name] = to_raw[name](spec.lo if v < spec.lo else (spec.hi if v > spec.hi else v))
+            return int.from_bytes(self._pack(raw), self._order).to_bytes(self._length, "big")
+        data = dict(self._zero)
         for name, value in values_si.items():
             spec = specs[name]
             v = value * spec.to_dbc
             data[name] = spec.lo if v < spec.lo else (spec.hi if v > spec.hi else v)
         if self._direct:
-            return encode_data(data, self._signals, self._formats, True).to_bytes(self._length, "big")
+            return self._encode_data(data)
         return self.message.encode(data, strict=False)
+
+    def _encode_data(self, data: dict[str, float]) -> bytes:
+        """cantools' encode_data with the formats built once (what Message.encode does after its wrapper
+        calls): messages of mixed byte orders, and the reference of the one-order path."""
+        return encode_data(data, self._signals, self._formats, True).to_bytes(self._length, "big")
 
     def decode(self, payload: bytes) -> dict[str, float]:
         raw: dict[str, float]

@@ -8,6 +8,7 @@ every value with its source. SI units throughout (m, kg, rad, s).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -178,12 +179,20 @@ class SimParams:
 
 def commonroad_set(number: int):
     """A fresh copy of CommonRoad's parameter set `number` (1 Ford Escort, 2 BMW 320i, 3 VW Vanagon)."""
+    return copy.deepcopy(_commonroad_pristine(number))
+
+
+@functools.cache
+def _commonroad_pristine(number: int):
+    """The library's set, built once per process and never handed out. vehiclemodels reads it from
+    its YAML through OmegaConf, 35 ms a call (100 ms the first), a tenth of a 24 s DLC's lockstep run,
+    paid by every run of a campaign; a deep copy of it takes 0.1 ms."""
     from vehiclemodels import parameters_vehicle1, parameters_vehicle2, parameters_vehicle3
 
     builders = {1: parameters_vehicle1.parameters_vehicle1, 2: parameters_vehicle2.parameters_vehicle2,
                 3: parameters_vehicle3.parameters_vehicle3}
     try:
-        return copy.deepcopy(builders[number]())
+        return builders[number]()
     except KeyError:
         raise ValueError(f"CommonRoad parameter set {number} unknown (known: 1, 2, 3)") from None
 
