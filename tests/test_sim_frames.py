@@ -16,16 +16,15 @@ from tests.test_codec import _LAYOUTS_DBC
 PROJECT_DBC = REPO / "dbc" / "dbw_steering.dbc"
 
 
+# Both databases, loaded once for the parametrisation and the tests alike.
+DATABASES = {"layouts": cantools.database.load_string(_LAYOUTS_DBC, database_format="dbc", strict=False),
+             "project": cantools.database.load_file(str(PROJECT_DBC))}
+MESSAGES = [(db, m.name) for db, database in DATABASES.items() for m in database.messages]
+
+
 @pytest.fixture(scope="module")
 def databases():
-    return {"layouts": cantools.database.load_string(_LAYOUTS_DBC, database_format="dbc", strict=False),
-            "project": cantools.database.load_file(str(PROJECT_DBC))}
-
-
-def _messages():
-    layouts = cantools.database.load_string(_LAYOUTS_DBC, database_format="dbc", strict=False)
-    project = cantools.database.load_file(str(PROJECT_DBC))
-    return [("layouts", m.name) for m in layouts.messages] + [("project", m.name) for m in project.messages]
+    return DATABASES
 
 
 def _reference(codec: _MessageCodec) -> _MessageCodec:
@@ -35,7 +34,7 @@ def _reference(codec: _MessageCodec) -> _MessageCodec:
     return ref
 
 
-@pytest.mark.parametrize(("db", "name"), _messages())
+@pytest.mark.parametrize(("db", "name"), MESSAGES)
 def test_one_byte_order_takes_the_direct_path_and_mixed_orders_do_not(databases, db, name):
     message = databases[db].get_message_by_name(name)
     codec = _MessageCodec(message, db)
@@ -44,7 +43,7 @@ def test_one_byte_order_takes_the_direct_path_and_mixed_orders_do_not(databases,
 
 
 @settings(max_examples=400, deadline=None)
-@given(which=st.sampled_from(_messages()), data=st.data())
+@given(which=st.sampled_from(MESSAGES), data=st.data())
 def test_property_direct_encode_equals_cantools_encode_data(databases, which, data):
     message = databases[which[0]].get_message_by_name(which[1])
     codec = _MessageCodec(message, which[0])
