@@ -263,6 +263,66 @@ def test_a_simulator_frame_copies_as_python_can_copies_a_message():
         bus_b.shutdown()
 
 
+def test_a_simulator_data_frame_is_the_frame_the_keyword_constructor_builds():
+    import can
+
+    from dbw_gateway.sim.frames import SimFrame
+
+    fast = SimFrame.data_frame(0x65, False, b"\x01\x02\x03", 4.25)
+    slow = SimFrame(timestamp=4.25, arbitration_id=0x65, is_extended_id=False, data=b"\x01\x02\x03")
+    assert type(fast) is SimFrame
+    for name in can.Message.__slots__:
+        if name != "__weakref__":
+            assert getattr(fast, name) == getattr(slow, name), name
+    assert isinstance(fast.data, bytearray)
+
+
+def test_the_lockstep_bus_reads_and_sends_as_the_virtual_bus_does():
+    """LockstepBus: an empty non-blocking read is None at once, a waiting read still waits for a frame
+    from another thread, a closed bus raises, and a plain can.Message arrives as a SimFrame with its
+    fields (python-can's per-receiver copy: its own payload, rx side, the channel's name)."""
+    import can
+
+    from dbw_gateway.sim.bus import LockstepBus
+    from dbw_gateway.sim.frames import SimFrame
+
+    a, b = LockstepBus(channel="lockstep-bus-test"), LockstepBus(channel="lockstep-bus-test")
+    try:
+        assert b.recv(0.0) is None
+        sent = can.Message(arbitration_id=0x1F0, is_extended_id=False, data=b"\xaa\xbb", is_rx=False)
+        a.send(sent)
+        assert a.recv(0.0) is None                       # never reads back its own frame
+        got = b.recv(0.0)
+        assert type(got) is SimFrame and got.is_rx and got.channel == "lockstep-bus-test"
+        assert got.equals(sent, timestamp_delta=None, check_direction=False, check_channel=False)
+        assert got.data is not sent.data and b.recv(0.0) is None
+        later = threading.Timer(0.05, a.send, args=(SimFrame.data_frame(0x2, False, b"\x01", 0.0),))
+        later.start()
+        waited = b.recv(2.0)
+        later.join()
+        assert waited is not None and waited.arbitration_id == 0x2
+    finally:
+        a.shutdown()
+        b.shutdown()
+    with pytest.raises(can.CanOperationError):
+        b.recv(0.0)
+
+
+def test_the_plant_recorder_keeps_each_series_in_step_order():
+    from dbw_gateway.sim.plant import Recorder
+
+    rec = Recorder()
+    assert all(len(v) == 0 for v in rec.arrays().values()) and set(rec.arrays()) == set(Recorder.FIELDS)
+    n = len(Recorder.FIELDS)
+    rec.add(*[float(k) for k in range(n)])
+    rec.add(*[float(10 * k) + 0.5 for k in range(n)])
+    arrays = rec.arrays()
+    for k, name in enumerate(Recorder.FIELDS):
+        assert arrays[name].tolist() == [float(k), 10.0 * k + 0.5] and arrays[name].flags.c_contiguous
+    with pytest.raises(ValueError, match="records"):
+        rec.add(1.0)
+
+
 def test_lockstep_without_forwarding_drives_the_same_to_the_bit():
     """lockstep_gateway turns user-space forwarding off (nothing simulated reads a forwarded frame):
     the compensated run, its cycle records and the ECU's frames are those of the forwarding loop."""

@@ -108,7 +108,7 @@ class SteeringEcu:
         """Advance one period `dt` ending at `now`."""
         p = self.params
         fresh = (now - self.last_command_time) <= p.timeout_s + 1e-9
-        driver = next((ev for ev in self.overrides if ev.active(now)), None)
+        driver = next((ev for ev in self.overrides if ev.active(now)), None) if self.overrides else None
         if driver is not None and not self.override:
             self._override_target = self.angle + driver.angle_rad
         self.override = driver is not None

@@ -26,23 +26,64 @@ PLANNER_STATUS = "PlannerStatus"   # planner → gateway: its own lateral error 
 
 
 class SimFrame(can.Message):
-    """A simulator frame: a can.Message whose deep copy copies the payload with `bytearray(data)`.
+    """A simulator frame: a can.Message that is built and deep-copied without `Message.__init__`.
 
     python-can's virtual bus deep-copies every frame for each receiver. `Message.__deepcopy__` copies
-    the payload with `copy.deepcopy(bytearray)`, which takes copy's generic reduce path: about three
-    quarters of a send, and a seventh of a lockstep run (docs/performance.md). This copy has the same
-    fields and its own payload, as python-can's has, and is a SimFrame again, so the gateway's
-    forwarded copies of the simulator's frames stay cheap too. The gateway builds plain can.Message.
+    the payload with `copy.deepcopy(bytearray)`, which takes copy's generic reduce path, and every
+    copy goes through `Message.__init__` and its twelve keyword arguments: together about three
+    quarters of a send (docs/performance.md). A SimFrame fills its slots directly: the same fields,
+    its own payload, an immutable channel shared rather than deep-copied (any other is deep-copied
+    as python-can does), and a SimFrame again, so the gateway's forwarded copies stay cheap too.
+    The gateway builds plain can.Message; the lockstep bus sends those as SimFrames (`copy_of`).
     """
 
     __slots__ = ()
 
+    @classmethod
+    def data_frame(cls, arbitration_id: int, is_extended_id: bool, data: bytes, timestamp: float) -> SimFrame:
+        """A data frame with `data` as its payload (copied into its own bytearray), received side,
+        no channel: what `SimFrame(timestamp=..., arbitration_id=..., is_extended_id=..., data=...)`
+        gives, without the keyword call."""
+        frame = _new(cls)
+        frame.timestamp = timestamp
+        frame.arbitration_id = arbitration_id
+        frame.is_extended_id = is_extended_id
+        frame.is_remote_frame = False
+        frame.is_error_frame = False
+        frame.channel = None
+        frame.data = payload = bytearray(data)
+        frame.dlc = len(payload)
+        frame.is_fd = False
+        frame.is_rx = True
+        frame.bitrate_switch = False
+        frame.error_state_indicator = False
+        return frame
+
+    @classmethod
+    def copy_of(cls, msg: can.Message, memo: dict[int, Any] | None = None) -> SimFrame:
+        """A SimFrame with `msg`'s fields and its own payload (what deep-copying a SimFrame gives)."""
+        copy = _new(cls)
+        copy.timestamp = msg.timestamp
+        copy.arbitration_id = msg.arbitration_id
+        copy.is_extended_id = msg.is_extended_id
+        copy.is_remote_frame = msg.is_remote_frame
+        copy.is_error_frame = msg.is_error_frame
+        channel = msg.channel
+        copy.channel = channel if channel is None or type(channel) in _IMMUTABLE_CHANNELS else deepcopy(channel, memo)
+        copy.dlc = msg.dlc
+        copy.data = bytearray(msg.data)
+        copy.is_fd = msg.is_fd
+        copy.is_rx = msg.is_rx
+        copy.bitrate_switch = msg.bitrate_switch
+        copy.error_state_indicator = msg.error_state_indicator
+        return copy
+
     def __deepcopy__(self, memo: dict[int, Any] | None) -> SimFrame:
-        return SimFrame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
-                        is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
-                        is_error_frame=self.is_error_frame, channel=deepcopy(self.channel, memo), dlc=self.dlc,
-                        data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-                        bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
+        return SimFrame.copy_of(self, memo)
+
+
+_new = object.__new__
+_IMMUTABLE_CHANNELS = (str, int)     # what deepcopy returns as is
 
 
 @dataclass(frozen=True)
@@ -121,8 +162,7 @@ class _MessageCodec:
         return {name: value / specs[name].to_dbc for name, value in raw.items()}
 
     def frame(self, values_si: dict[str, float], timestamp: float) -> can.Message:
-        return SimFrame(timestamp=timestamp, arbitration_id=self.frame_id, is_extended_id=self.is_extended,
-                           data=self.encode(values_si))
+        return SimFrame.data_frame(self.frame_id, self.is_extended, self.encode(values_si), timestamp)
 
 
 class SimCodec:

@@ -44,23 +44,22 @@ class ReferencePath:
     def xy(self) -> np.ndarray:
         return np.column_stack([self.x, self.y])
 
-    def _d2(self, i: int, px: float, py: float) -> float:
-        dx = self._x[i] - px
-        dy = self._y[i] - py
-        return dx * dx + dy * dy
-
     def project(self, px: float, py: float, hint: int = 0) -> tuple[int, float, float]:
         """(index of the segment start, arc length s, signed lateral error) of the point's projection."""
         n = self._n
+        xs, ys = self._x, self._y
         i = min(max(hint, 0), n - 1)
-        d = self._d2(i, px, py)
+        dx, dy = xs[i] - px, ys[i] - py
+        d = dx * dx + dy * dy            # squared distances inline: this walk runs every plant step
         while i + 1 < n:
-            d_next = self._d2(i + 1, px, py)
+            dx, dy = xs[i + 1] - px, ys[i + 1] - py
+            d_next = dx * dx + dy * dy
             if d_next > d:
                 break
             i, d = i + 1, d_next
         while i > 0:
-            d_prev = self._d2(i - 1, px, py)
+            dx, dy = xs[i - 1] - px, ys[i - 1] - py
+            d_prev = dx * dx + dy * dy
             if d_prev >= d:
                 break
             i, d = i - 1, d_prev
@@ -95,9 +94,11 @@ class ReferencePath:
     def lookahead_point(self, px: float, py: float, index: int, distance: float) -> tuple[float, float]:
         """First path point ahead of `index` at least `distance` from (px, py); the end point if none."""
         d2 = distance * distance
+        xs, ys = self._x, self._y
         for j in range(index, self._n):
-            if self._d2(j, px, py) >= d2:
-                return self._x[j], self._y[j]
+            dx, dy = xs[j] - px, ys[j] - py
+            if dx * dx + dy * dy >= d2:
+                return xs[j], ys[j]
         # beyond the end: extend the last segment straight on
         ex = self._x[-1] - self._x[-2]
         ey = self._y[-1] - self._y[-2]

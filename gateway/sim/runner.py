@@ -24,6 +24,7 @@ import can
 import numpy as np
 
 from .. import resources
+from .bus import LockstepBus
 from .logs import PLANNER_CHANNEL, VEHICLE_CHANNEL, open_can_log, write_trajectory_csv
 from .plant import Plant, SimSettings, body_corners
 from .scenarios import Scenario
@@ -257,10 +258,10 @@ def run_lockstep(scenario: Scenario, settings: SimSettings | None = None,
     if settings.shared_bus:  # one bus: the planner's and the gateway's command frames differ by ID
         vehicle_channel = planner_channel
     # receive_own_messages off: a bus never reads back what it sent
-    sim_planner = can.Bus(interface="virtual", channel=planner_channel)
-    sim_vehicle = can.Bus(interface="virtual", channel=vehicle_channel)
-    gw_planner = can.Bus(interface="virtual", channel=planner_channel)
-    gw_vehicle = gw_planner if settings.shared_bus else can.Bus(interface="virtual", channel=vehicle_channel)
+    sim_planner = LockstepBus(channel=planner_channel)
+    sim_vehicle = LockstepBus(channel=vehicle_channel)
+    gw_planner = LockstepBus(channel=planner_channel)
+    gw_vehicle = gw_planner if settings.shared_bus else LockstepBus(channel=vehicle_channel)
     gateway = None
     frames = {"planner_sent": 0, "reports_sent": 0, "ecu_received": 0, "planner_received": 0}
     started = time.perf_counter()
