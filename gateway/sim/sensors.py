@@ -7,6 +7,7 @@ the ECU; the DBC's scaling does the quantisation (0.1° angle, 0.01 km/h speed, 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import can
 import numpy as np
@@ -31,9 +32,13 @@ class ReportSchedule:
                         "WheelSpeedReport": every(params.wheel_period_s),
                         "AccelReport": every(params.accel_period_s),
                         "GyroReport": every(params.gyro_period_s)}
+        # the pattern repeats every lcm of the periods (in steps): listed once, looked up per step
+        cycle = math.lcm(*self.periods.values())
+        self._due = tuple(tuple(name for name, every in self.periods.items() if step % every == 0)
+                          for step in range(cycle))
 
-    def due(self, step: int) -> list[str]:
-        return [name for name, every in self.periods.items() if step % every == 0]
+    def due(self, step: int) -> tuple[str, ...]:
+        return self._due[step % len(self._due)]
 
 
 class SensorSuite:
@@ -44,7 +49,7 @@ class SensorSuite:
         self.codec = codec
         self.rng = rng
 
-    def frames(self, names: list[str], now: float, vehicle: VehicleOutputs, ecu: SteeringEcu,
+    def frames(self, names: Sequence[str], now: float, vehicle: VehicleOutputs, ecu: SteeringEcu,
                grade: float) -> list[can.Message]:
         out = []
         reports = self.codec.reports
