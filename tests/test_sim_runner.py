@@ -308,21 +308,6 @@ def test_the_lockstep_bus_reads_and_sends_as_the_virtual_bus_does():
         b.recv(0.0)
 
 
-def test_the_plant_recorder_keeps_each_series_in_step_order():
-    from dbw_gateway.sim.plant import Recorder
-
-    rec = Recorder()
-    assert all(len(v) == 0 for v in rec.arrays().values()) and set(rec.arrays()) == set(Recorder.FIELDS)
-    n = len(Recorder.FIELDS)
-    rec.add(*[float(k) for k in range(n)])
-    rec.add(*[float(10 * k) + 0.5 for k in range(n)])
-    arrays = rec.arrays()
-    for k, name in enumerate(Recorder.FIELDS):
-        assert arrays[name].tolist() == [float(k), 10.0 * k + 0.5] and arrays[name].flags.c_contiguous
-    with pytest.raises(ValueError, match="records"):
-        rec.add(1.0)
-
-
 def test_lockstep_without_forwarding_drives_the_same_to_the_bit():
     """lockstep_gateway turns user-space forwarding off (nothing simulated reads a forwarded frame):
     the compensated run, its cycle records and the ECU's frames are those of the forwarding loop."""

@@ -52,19 +52,15 @@ class Recorder:
               "ecu_timeout", "ecu_override", "grade", "applied_target")
 
     def __init__(self) -> None:
-        # one tuple per step, in FIELDS order: one append a step instead of one per field
-        self.rows: list[tuple[float, ...]] = []
+        self.columns: dict[str, list[float]] = {name: [] for name in self.FIELDS}
+        self._append = [self.columns[name].append for name in self.FIELDS]
 
     def add(self, *values: float) -> None:
-        if len(values) != len(self.FIELDS):
-            raise ValueError(f"a step records {len(self.FIELDS)} values, got {len(values)}")
-        self.rows.append(values)
+        for append, value in zip(self._append, values, strict=True):
+            append(value)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        if not self.rows:
-            return {name: np.asarray([], dtype=float) for name in self.FIELDS}
-        table = np.array(self.rows, dtype=float).T
-        return {name: np.ascontiguousarray(column) for name, column in zip(self.FIELDS, table, strict=True)}
+        return {name: np.asarray(values, dtype=float) for name, values in self.columns.items()}
 
 
 class Plant:

@@ -1,5 +1,8 @@
 """Lockstep runner: the whole loop in one thread on python-can virtual buses, as fast as the CPU allows.
 
+The buses are `LockstepBus` (gateway/sim/bus.py): python-can's VirtualBus, whose empty non-blocking
+read returns at once; every frame still goes through python-can's send and receive.
+
 Per plant step (dt = 10 ms): the planner sends its command (every T = 50 ms) on the planner bus →
 `gateway.poll()` → the ECU reads the vehicle bus → ECU and vehicle advance → the sensors send the
 reports due → `gateway.poll()` hands them to the gateway. The gateway is whatever
