@@ -17,6 +17,7 @@ import importlib
 import logging
 import os
 import sys
+from pathlib import Path
 from types import ModuleType
 from typing import NoReturn
 
@@ -40,10 +41,13 @@ COMMANDS: dict[str, str] = {
     "telemetry": "dbw_gateway.tools.cli",
 }
 
-# python-can imports asammdf (and with it sympy and pandas) for its MF4 log format whenever it is
-# installed, as it is with the learning extras: about 2.5 s of `dbw-gateway run` start-up for a
-# format the daemon never reads or writes. Only for `run`: `record` and the learning tools keep MF4.
-_NOT_FOR_THE_DAEMON = ("asammdf",)
+# python-can imports asammdf (and with it pandas and sympy) for its MF4 log format whenever it is
+# installed, as it is with the learning extras: 1-2.5 s of start-up for every command, for a format
+# most never touch. CAN logs only ever come in and go out as paths on the command line (a log to
+# read, `record`'s or `sim --log`'s output), so asammdf is imported only when one of them names an
+# .mf4 file; the daemon never does. Without it python-can's MF4 reader and writer say so
+# (NotImplementedError), as on an install without asammdf.
+_MF4_PACKAGES = ("asammdf",)
 
 # Options of the top-level parser that take no value (so the first other word is the command).
 _TOP_FLAGS = frozenset({"-v", "--verbose", "-vv", "-vvv", "-h", "--help", "--version"})
@@ -131,11 +135,20 @@ def requested_command(argv: list[str]) -> str | None:
     return None
 
 
+def names_an_mf4_log(argv: list[str]) -> bool:
+    """Whether a command-line word (or an `--option=value`'s value) is a path with an .mf4 suffix."""
+    for word in argv:
+        value = word.split("=", 1)[1] if word.startswith("-") and "=" in word else word
+        if ".mf4" in (suffix.lower() for suffix in Path(value).suffixes):
+            return True
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = requested_command(argv)
-    if command == "run":
-        for name in _NOT_FOR_THE_DAEMON:
+    if command == "run" or not names_an_mf4_log(argv):
+        for name in _MF4_PACKAGES:
             # `import asammdf` then raises ImportError, which python-can expects (None in sys.modules is
             # the documented way to block an import; typeshed types the values as modules only)
             sys.modules.setdefault(name, None)  # type: ignore[arg-type]

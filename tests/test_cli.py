@@ -90,3 +90,32 @@ def test_every_command_module_imports_and_registers_its_name() -> None:
     parser = cli.build_parser()
     choices = next(a for a in parser._actions if a.dest == "command").choices
     assert list(choices) == list(cli.COMMANDS)
+
+
+def test_an_mf4_path_on_the_command_line_is_what_imports_asammdf() -> None:
+    assert cli.names_an_mf4_log(["sim", "--log", "out/drive.MF4"])
+    assert cli.names_an_mf4_log(["calibrate", "a.blf", "logs/b.mf4", "-c", "gw.yaml"])
+    assert cli.names_an_mf4_log(["sim", "--log=run.mf4"])
+    assert not cli.names_an_mf4_log(["sim", "--log", "drive.blf", "--scenario", "dlc"])
+    assert not cli.names_an_mf4_log(["evaluate", "family", "-o", "reports/mf4-study"])
+
+
+# Which of python-can's MF4 dependencies a command's process ends up with (a real CLI call in a child).
+MF4_CHILD = textwrap.dedent("""
+    import sys
+    from dbw_gateway import cli
+    code = cli.main(sys.argv[1:])
+    print("asammdf", sys.modules.get("asammdf") is not None, "pandas", "pandas" in sys.modules, "exit", code)
+""")
+
+
+@pytest.mark.parametrize("log, imported", [("drive.blf", False), ("drive.mf4", True)])
+def test_a_command_loads_asammdf_only_for_an_mf4_log(tmp_path: Path, log: str, imported: bool) -> None:
+    """python-can imports asammdf, pandas and sympy whenever asammdf is installed (1-2.5 s of start-up):
+    a command without an .mf4 path keeps them out; with one it reads and writes MF4 as before."""
+    pytest.importorskip("asammdf")
+    out = subprocess.run([sys.executable, "-c", MF4_CHILD, "sim", "--scenario", "straight", "--log",
+                          str(tmp_path / log)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    last = out.stdout.strip().splitlines()[-1]
+    assert last == f"asammdf {imported} pandas {imported} exit 0", out.stdout + out.stderr
+    assert (tmp_path / log).stat().st_size > 0
