@@ -56,6 +56,18 @@ def paced(period_s: float, stop: threading.Event) -> Iterator[None]:
         stop.wait(max(0.0, next_t - time.monotonic()))
 
 
+# python-can imports asammdf (with pandas and sympy) whenever it is installed: about 1 s and 80 MiB for
+# each server, for a log format a bus server never uses. Kept out as the CLI keeps it out (gateway/cli.py).
+_CAN_REMOTE_MAIN = ("import runpy, sys; sys.modules['asammdf'] = None; "
+                    "runpy.run_module('can_remote', run_name='__main__', alter_sys=True)")
+
+
+def can_remote_command(channel: str, port: int) -> list[str]:
+    """The command line of `python -m can_remote -i virtual -c CHANNEL -H 127.0.0.1 -p PORT`."""
+    return [sys.executable, "-c", _CAN_REMOTE_MAIN, "-i", "virtual", "-c", channel, "-H", "127.0.0.1",
+            "-p", str(port)]
+
+
 class RemoteCanServer:
     """`python -m can_remote -i virtual -c NAME -H 127.0.0.1 -p PORT` as a child process."""
 
@@ -63,9 +75,8 @@ class RemoteCanServer:
         self.name = name or f"ch-{uuid.uuid4().hex[:8]}"
         self.port = free_port()
         self.log = open(log_dir / f"can_remote_{self.name}.log", "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", self.name, "-H", "127.0.0.1",
-             "-p", str(self.port)], stdout=self.log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(can_remote_command(self.name, self.port), stdout=self.log,
+                                     stderr=subprocess.STDOUT)
         wait_until(self._listening, 15.0, f"can_remote on port {self.port}")
 
     @property

@@ -32,6 +32,7 @@ from tests.support_daemon import (
     Daemon,
     NotifyListener,
     RemoteCanServer,
+    can_remote_command,
     gateway_config,
     paced,
     run_daemon,
@@ -340,9 +341,8 @@ def test_sigterm_ends_the_process_within_2_s_while_a_bus_is_frozen(tmp_path: Pat
 def respawn(server: RemoteCanServer, log_dir: Path) -> None:
     """Start a stopped python-can-remote server again on the same port and channel."""
     server.log = open(log_dir / f"can_remote_{server.name}_2.log", "w")  # noqa: SIM115 - closed in stop()
-    server.proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", server.name, "-H", "127.0.0.1",
-         "-p", str(server.port)], stdout=server.log, stderr=subprocess.STDOUT)
+    server.proc = subprocess.Popen(can_remote_command(server.name, server.port), stdout=server.log,
+                                   stderr=subprocess.STDOUT)
     wait_until(server._listening, 15.0, f"can_remote again on port {server.port}")
 
 

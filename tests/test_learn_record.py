@@ -15,6 +15,7 @@ import yaml
 
 from dbw_gateway.learn.record import BusRecorder
 from tests.conftest import vcan0_problem
+from tests.support_daemon import can_remote_command
 
 from .conftest import DBC_PATH, DEFAULT_CONFIG, REPO
 
@@ -111,8 +112,7 @@ def _free_port() -> int:
 def test_cli_records_a_remote_bus_across_processes(tmp_path):
     """The real command in its own process on python-can-remote (loopback), ended by --max-frames."""
     port = _free_port()
-    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"rec-{port}",
-                               "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
+    server = subprocess.Popen(can_remote_command(f"rec-{port}", port), stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     config = yaml.safe_load(DEFAULT_CONFIG.read_text())
     remote = {"interface": "remote", "channel": f"ws://127.0.0.1:{port}/"}
