@@ -353,3 +353,18 @@ def test_lockstep_config_turns_only_forwarding_off():
     assert dataclasses.replace(off, bridge=config.bridge) == config
     assert lockstep_config(off) is off
     assert warmup._build_wiring(config).forward is False      # the warm-up's shared loop as well
+
+
+@pytest.mark.parametrize("periods_s", [(0.02, 0.02, 0.02, 0.01), (0.02, 0.05, 0.03, 0.01), (97.01, 89.99, 0.01, 0.02)])
+def test_the_report_schedule_lists_what_is_due_at_every_step(periods_s):
+    """Listed once per report cycle, or worked out per step when the cycle is long: the same reports."""
+    from dbw_gateway.sim.params import SensorParams
+    from dbw_gateway.sim.sensors import MAX_LISTED_CYCLE, ReportSchedule
+
+    names = ("steering_period_s", "wheel_period_s", "accel_period_s", "gyro_period_s")
+    schedule = ReportSchedule(dataclasses.replace(SensorParams(), **dict(zip(names, periods_s, strict=True))), 0.01)
+    every = dict(zip(("SteeringReport", "WheelSpeedReport", "AccelReport", "GyroReport"),
+                     (round(p / 0.01) for p in periods_s), strict=True))
+    assert bool(schedule._due) == (math.lcm(*every.values()) <= MAX_LISTED_CYCLE)
+    for step in [*range(0, 400), 9701, 8999, 9701 * 8999]:
+        assert list(schedule.due(step)) == [name for name, n in every.items() if step % n == 0], step

@@ -17,6 +17,8 @@ from .frames import SimCodec
 from .params import G, SensorParams
 from .vehicle import VehicleOutputs
 
+MAX_LISTED_CYCLE = 10_000   # steps of a report cycle listed at most (100 s at 10 ms)
+
 
 class ReportSchedule:
     """Which reports are due at a simulation step; periods are whole multiples of the step."""
@@ -33,12 +35,16 @@ class ReportSchedule:
                         "AccelReport": every(params.accel_period_s),
                         "GyroReport": every(params.gyro_period_s)}
         # the pattern repeats every lcm of the periods (in steps): listed once, looked up per step
+        # (periods whose lcm is long, primes of many steps, are worked out step by step instead)
         cycle = math.lcm(*self.periods.values())
-        self._due = tuple(tuple(name for name, every in self.periods.items() if step % every == 0)
-                          for step in range(cycle))
+        self._due = tuple(self._due_at(step) for step in range(cycle)) if cycle <= MAX_LISTED_CYCLE else ()
+
+    def _due_at(self, step: int) -> tuple[str, ...]:
+        return tuple(name for name, every in self.periods.items() if step % every == 0)
 
     def due(self, step: int) -> tuple[str, ...]:
-        return self._due[step % len(self._due)]
+        due = self._due
+        return due[step % len(due)] if due else self._due_at(step)
 
 
 class SensorSuite:
