@@ -26,6 +26,7 @@ import can
 import cantools
 import zenoh
 
+from dbw_gateway.loop import _shutdown_in_background
 from tests.support_config import DBC, free_port
 from tests.support_daemon import (
     REPORT,
@@ -157,8 +158,7 @@ class Car:
         for t in self._threads:
             t.join(2)
         for bus in (self.planner, self.ecu, self.listener):
-            with contextlib.suppress(Exception):
-                threading.Thread(target=bus.shutdown, daemon=True).start()
+            _shutdown_in_background(bus)   # a server these tests stopped may fail the close: logged
 
 
 def status_lines(notify: NotifyListener) -> list[str]:
@@ -362,10 +362,11 @@ def test_a_lost_bus_is_waited_for_and_steering_resumes_when_it_returns(tmp_path:
         assert not car.commands_since(t_wait)      # nothing reached the ECU while its bus was away
         respawn(vehicle, tmp_path)
         t_back = time.monotonic()
-        car.ecu = vehicle.bus()
+        lost, car.ecu = car.ecu, vehicle.bus()
         car.wait_compensated(timeout=15.0, since=t_back)
         assert proc.poll() is None
         wait_until(lambda: "buses" not in status_lines(notify)[-1], 3.0, "STATUS= with every bus up")
+    _shutdown_in_background(lost)   # the ECU's end of the bus whose server was stopped (its close fails)
     log = log_text(tmp_path)
     assert "buses.vehicle: open again" in log and "Traceback" not in log
 
@@ -557,7 +558,7 @@ def test_floods_on_both_buses_leave_steering_and_the_watchdog_alone(tmp_path: Pa
             i += 1
             if i % 50 == 0:
                 time.sleep(0.001)
-        threading.Thread(target=bus.shutdown, daemon=True).start()
+        _shutdown_in_background(bus)
 
     junk = [can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)),
             can.Message(arbitration_id=0x065, is_extended_id=False, data=b"\x01"),          # short report
