@@ -22,11 +22,6 @@ DATABASES = {"layouts": cantools.database.load_string(_LAYOUTS_DBC, database_for
 MESSAGES = [(db, m.name) for db, database in DATABASES.items() for m in database.messages]
 
 
-@pytest.fixture(scope="module")
-def databases():
-    return DATABASES
-
-
 def _reference(codec: _MessageCodec) -> _MessageCodec:
     """The same codec on cantools' encode_data (the path every message took before)."""
     ref = copy.copy(codec)
@@ -35,8 +30,8 @@ def _reference(codec: _MessageCodec) -> _MessageCodec:
 
 
 @pytest.mark.parametrize(("db", "name"), MESSAGES)
-def test_one_byte_order_takes_the_direct_path_and_mixed_orders_do_not(databases, db, name):
-    message = databases[db].get_message_by_name(name)
+def test_one_byte_order_takes_the_direct_path_and_mixed_orders_do_not(db, name):
+    message = DATABASES[db].get_message_by_name(name)
     codec = _MessageCodec(message, db)
     mixed = len({s.byte_order for s in message.signals}) > 1
     assert (codec._pack is None) == (mixed or message.is_multiplexed() or message.is_container)
@@ -44,8 +39,8 @@ def test_one_byte_order_takes_the_direct_path_and_mixed_orders_do_not(databases,
 
 @settings(max_examples=400, deadline=None)
 @given(which=st.sampled_from(MESSAGES), data=st.data())
-def test_property_direct_encode_equals_cantools_encode_data(databases, which, data):
-    message = databases[which[0]].get_message_by_name(which[1])
+def test_property_direct_encode_equals_cantools_encode_data(which, data):
+    message = DATABASES[which[0]].get_message_by_name(which[1])
     codec = _MessageCodec(message, which[0])
     names = data.draw(st.lists(st.sampled_from([s.name for s in message.signals]), unique=True))
     # SI values in and far beyond each signal's range (the encoder clips), ints and floats, signed zeros
