@@ -10,6 +10,7 @@ import contextlib
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -106,6 +107,18 @@ class RemoteCanServer:
         self.log.close()
 
 
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux's value; the socket module lacks the name
+
+
+def queued_monotonic(ancillary: list[tuple[int, int, bytes]]) -> float:
+    """The monotonic time at which the kernel queued a datagram, from its SO_TIMESTAMPNS stamp."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            seconds, nanoseconds = struct.unpack("qq", data[:16])
+            return seconds + nanoseconds * 1e-9 - (time.time() - time.monotonic())
+    raise RuntimeError("the notify socket's datagram came without its kernel time stamp")
+
+
 class NotifyListener:
     """Plays systemd: a unix datagram socket whose path goes into NOTIFY_SOCKET."""
 
@@ -120,8 +133,11 @@ class NotifyListener:
             self.address = os.path.join(self._dir, "notify")
             self.sock.bind(self.address)
         self.sock.settimeout(0.05)
+        # The kernel stamps each datagram as it is queued: a listener thread starved by a test's own
+        # load (a flood sent from this process) must not make a punctual ping look late.
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.messages: list[dict[str, str]] = []
-        self.times: list[float] = []          # monotonic arrival of each message (watchdog gaps)
+        self.times: list[float] = []          # monotonic time the kernel queued each message (watchdog gaps)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -130,13 +146,14 @@ class NotifyListener:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.sock.recv(4096)
+                data, ancillary, _, _ = self.sock.recvmsg(4096, socket.CMSG_SPACE(16))
             except (TimeoutError, OSError):
                 continue
+            queued = queued_monotonic(ancillary)
             fields = dict(line.split("=", 1) for line in data.decode().splitlines() if "=" in line)
             with self._lock:
                 self.messages.append(fields)
-                self.times.append(time.monotonic())
+                self.times.append(queued)
 
     def count(self, key: str, value: str | None = None) -> int:
         with self._lock:
