@@ -5,8 +5,9 @@ traffic (50 Hz commands + 200 Hz reports) ≤ 10 % of one core. Frame in → fra
 receive threads, under load and beside a bare relay, is bench_latency.py's.
 
 1. lockstep: send + `poll()` + receive in one thread (the simulator's path), no thread wake-up.
-2. bridge: N non-command frames blasted on the planner side (and both sides at once), all of them
-   received on the other side, in order; frames/s = N / (first send → last receive).
+2. bridge: N non-command frames blasted on the planner side (and, both ways, the vehicle side talking
+   as fast as it can until all N have come through), every frame received on the other side, in order;
+   frames/s = frames received / (first send → last receive); frames lost is its own figure (budget 0).
 3. CPU: 50 Hz command + 4 × 50 Hz reports for DURATION_S with the real Zenoh publisher attached;
    CPU time of the gateway's threads (receive threads + telemetry sender, per-thread clocks) and of
    the whole process (which also runs the scripted planner/ECU), as % of one core.
@@ -123,52 +124,67 @@ def bench_lockstep(tmp: Path, model: Path) -> list[float]:
     return lock[200:]
 
 
-def bench_bridge(tmp: Path, model: Path, both_ways: bool) -> tuple[float, int]:
+def bench_bridge(tmp: Path, model: Path, both_ways: bool) -> tuple[float, int, int]:
+    """(frames/s forwarded, frames lost or out of order, frames the gateway refused as sent into a
+    silent vehicle bus).
+
+    The daemon's levers apply (switch interval, gc.freeze after the frames are built), as it runs.
+    Both ways, the vehicle side keeps talking until every planner frame has come through, as a car's
+    bus does while the planner talks: the gateway stops sending into a vehicle bus that talked and then
+    went quiet for longer than the staleness limit, so a vehicle flood that ended first (or a sender
+    thread of this process held off that long) would count that rule, not the forwarding.
+    """
     cfg, (gp, gv, planner, ecu) = rig(tmp, model)
     loop = build_gateway(cfg, gp, gv)
-    loop.start()
     n = BRIDGE_FRAMES
     to_ecu = [can.Message(arbitration_id=0x300, is_extended_id=False, data=k.to_bytes(8, "little")) for k in range(n)]
-    to_planner = [can.Message(arbitration_id=0x301, is_extended_id=False, data=k.to_bytes(8, "little"))
-                  for k in range(n)]
-    got = {"ecu": [], "planner": []}
+    apply(RealtimeSettings())
+    loop.start()
+    got: dict[str, list[int]] = {"ecu": [], "planner": []}
     last = {"ecu": 0.0, "planner": 0.0}
+    planner_done = threading.Event()
+    vehicle_sent = [0]
 
-    def reader(bus, name, expected):
-        while len(got[name]) < expected:
+    def reader(bus, name, expected) -> None:
+        while len(got[name]) < expected():
             msg = bus.recv(2.0)
             if msg is None:
                 return
             got[name].append(int.from_bytes(msg.data, "little"))
             last[name] = time.perf_counter()
+        if name == "ecu":
+            planner_done.set()
 
-    readers = [threading.Thread(target=reader, args=(ecu, "ecu", n))]
-    if both_ways:
-        readers.append(threading.Thread(target=reader, args=(planner, "planner", n)))
-    for r in readers:
-        r.start()
-    t0 = time.perf_counter()
+    def vehicle_flood() -> None:
+        k = 0
+        while not planner_done.is_set():
+            ecu.send(can.Message(arbitration_id=0x301, is_extended_id=False, data=k.to_bytes(8, "little")))
+            k += 1
+            vehicle_sent[0] = k
+
+    readers = [threading.Thread(target=reader, args=(ecu, "ecu", lambda: n))]
     senders = [threading.Thread(target=lambda: [planner.send(m) for m in to_ecu])]
     if both_ways:
-        senders.append(threading.Thread(target=lambda: [ecu.send(m) for m in to_planner]))
-    for s in senders:
-        s.start()
-    for s in senders:
-        s.join()
-    for r in readers:
-        r.join()
+        senders.append(threading.Thread(target=vehicle_flood))
+    t0 = time.perf_counter()
+    for thread in readers + senders:
+        thread.start()
+    for thread in readers + senders:
+        thread.join()
+    if both_ways:   # the vehicle flood has stopped: everything it sent must reach the planner side
+        reader(planner, "planner", lambda: vehicle_sent[0])
+    refused = loop.counters["not_sent_bus_silent"]
     loop.close()
     for b in (gp, gv, planner, ecu):
         b.shutdown()
     total = len(got["ecu"]) + len(got["planner"])
-    expected = n * (2 if both_ways else 1)
-    end = max(last.values())
-    lost = expected - total
+    lost = (n - len(got["ecu"])) + (vehicle_sent[0] - len(got["planner"]))
     ordered = got["ecu"] == list(range(len(got["ecu"]))) and got["planner"] == list(range(len(got["planner"])))
+    end = max(last.values())
     label = "both ways " if both_ways else "one way   "
-    print(f"bridge {label}  {total / (end - t0):9.0f} frames/s forwarded   lost {lost}   "
-          f"in order {ordered}   (n={expected}, {end - t0:.2f} s)")
-    return total / (end - t0), lost + (0 if ordered else expected)
+    print(f"bridge {label}  {total / (end - t0):9.0f} frames/s forwarded   lost {lost}   in order {ordered}   "
+          f"refused into a silent vehicle bus {refused}   (n={n} + {vehicle_sent[0]}, {end - t0:.2f} s)")
+    return total / (end - t0), lost + (0 if ordered else total), refused
 
 
 def thread_cpu(threads) -> float:
@@ -316,10 +332,12 @@ def main() -> int:
         lock = np.asarray(bench_lockstep(tmp, model)) * 1e6
         results.add("lockstep.p50", "lockstep send + poll() + recv, p50", float(np.percentile(lock, 50)), "µs")
         for both in (False, True):
-            fps, lost = bench_bridge(tmp, model, both_ways=both)
+            fps, lost, refused = bench_bridge(tmp, model, both_ways=both)
             way = "both ways" if both else "one way"
-            results.add(f"bridge.{way.replace(' ', '_')}", f"bridge forwarding, {way}, zero loss", fps, "frames/s",
-                        budget=8000.0, at_least=True, note=f"lost or out of order: {lost}")
+            key = f"bridge.{way.replace(' ', '_')}"
+            results.add(key, f"bridge forwarding, {way}", fps, "frames/s", budget=8000.0, at_least=True)
+            results.add(f"{key}.lost", f"bridge forwarding, {way}: frames lost or out of order", lost, "frames",
+                        budget=0.0, note=f"of which refused into a silent vehicle bus: {refused}")
         results.add("cpu.threads", "CPU at nominal traffic, gateway threads (in-process)",
                     bench_cpu(tmp, SHIPPED_MODEL), "% core", budget=10.0)
         results.add("cpu.daemon", "CPU at nominal traffic, daemon process over python-can-remote",
