@@ -146,14 +146,16 @@ def bench_bridge(tmp: Path, model: Path, both_ways: bool) -> tuple[float, int, i
     vehicle_sent = [0]
 
     def reader(bus, name, expected) -> None:
-        while len(got[name]) < expected():
-            msg = bus.recv(2.0)
-            if msg is None:
-                return
-            got[name].append(int.from_bytes(msg.data, "little"))
-            last[name] = time.perf_counter()
-        if name == "ecu":
-            planner_done.set()
+        try:
+            while len(got[name]) < expected():
+                msg = bus.recv(2.0)
+                if msg is None:     # 2 s without a frame: the rest is lost
+                    return
+                got[name].append(int.from_bytes(msg.data, "little"))
+                last[name] = time.perf_counter()
+        finally:
+            if name == "ecu":       # all of the planner's frames through, or given up on: the vehicle stops
+                planner_done.set()
 
     def vehicle_flood() -> None:
         k = 0
